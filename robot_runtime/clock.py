@@ -1,0 +1,230 @@
+"""Clocks: the only source of time in the runtime.
+
+Modules never read :mod:`time` or call :func:`asyncio.sleep`; they ask their clock. That is what lets the whole
+runtime run on a :class:`FakeClock` in tests and on recordings faster than real time, with the same messages in the
+same order on every run.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import heapq
+import itertools
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Protocol, TypeVar
+
+T = TypeVar("T")
+
+
+class Clock(Protocol):
+    """What every clock offers. Times are seconds as floats, on the clock's own timeline."""
+
+    def now(self) -> float: ...
+
+    async def sleep(self, dt: float) -> None: ...
+
+    async def sleep_until(self, t: float) -> None: ...
+
+    def every(self, period: float, *, start: float | None = None) -> AsyncIterator[float]: ...
+
+    async def run_blocking(self, fn: Callable[..., T], *args: object) -> T: ...
+
+    def hold(self) -> contextlib.AbstractAsyncContextManager[None]: ...
+
+
+class _ClockBase:
+    """`every` and `sleep` written once on top of `now` and `sleep_until`."""
+
+    def now(self) -> float:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    async def sleep_until(self, t: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    async def sleep(self, dt: float) -> None:
+        await self.sleep_until(self.now() + max(0.0, dt))
+
+    async def every(self, period: float, *, start: float | None = None) -> AsyncIterator[float]:
+        """Yield the due time of each tick, at ``start + k * period``.
+
+        Ticks are scheduled on an absolute grid, so a slow consumer does not make the cadence drift; a consumer that
+        falls more than a period behind skips the missed ticks rather than bursting to catch up.
+        """
+        if period <= 0:
+            raise ValueError(f"period must be positive, got {period}")
+        origin = self.now() if start is None else start
+        k = 0
+        while True:
+            due = origin + k * period  # computed, not accumulated: no drift over long runs
+            await self.sleep_until(due)
+            yield due
+            k += 1
+            behind = self.now() - (origin + k * period)
+            if behind >= period:  # fell behind by whole periods: skip them
+                k += int(behind // period)
+
+    async def run_blocking(self, fn: Callable[..., T], *args: object) -> T:
+        """Run blocking work (inference, file reads) on a worker thread so the loop stays responsive."""
+        return await asyncio.to_thread(fn, *args)
+
+    @contextlib.asynccontextmanager
+    async def hold(self) -> AsyncIterator[None]:
+        """Mark a wait on the outside world; only a fake clock needs to know (it must not jump meanwhile)."""
+        yield
+
+
+class RealClock(_ClockBase):
+    """Wall-clock time: the event loop's monotonic clock, starting at 0 when created."""
+
+    def __init__(self) -> None:
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._origin = 0.0
+
+    def _bind(self) -> asyncio.AbstractEventLoop:
+        loop = asyncio.get_running_loop()
+        if self._loop is not loop:
+            self._loop, self._origin = loop, loop.time()
+        return loop
+
+    def now(self) -> float:
+        try:
+            loop = self._bind()
+        except RuntimeError:  # no loop yet: time has not started
+            return 0.0
+        return loop.time() - self._origin
+
+    async def sleep_until(self, t: float) -> None:
+        await asyncio.sleep(max(0.0, t - self.now()))
+
+
+class FakeClock(_ClockBase):
+    """A clock that moves only when told, for tests and faster-than-real-time replays.
+
+    Two ways to move it:
+
+    * ``await clock.advance(dt)``: run every timer due within ``dt``, in time order, letting the tasks they wake run
+      before the next one fires.
+    * ``clock.auto()``: a background driver that, whenever every task is idle, jumps straight to the next due timer.
+      A 60 s scenario then takes as long as its computation, not 60 s.
+
+    Work handed to :meth:`run_blocking` holds the clock still until it is done, so results do not depend on how fast
+    the worker thread happens to be.
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._now = float(start)
+        self._timers: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._order = itertools.count()
+        self._holds = 0
+        self._changed: asyncio.Event | None = None
+        self._driver: asyncio.Task[None] | None = None
+
+    def now(self) -> float:
+        return self._now
+
+    def _poke(self) -> None:
+        if self._changed is not None:
+            self._changed.set()
+
+    async def sleep_until(self, t: float) -> None:
+        if t <= self._now:
+            await asyncio.sleep(0)  # still a yield point, like a real sleep(0)
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._timers, (t, next(self._order), fut))
+        self._poke()
+        await fut
+
+    async def run_blocking(self, fn: Callable[..., T], *args: object) -> T:
+        self._holds += 1
+        try:
+            return await asyncio.to_thread(fn, *args)
+        finally:
+            self._holds -= 1
+            self._poke()
+
+    @contextlib.asynccontextmanager
+    async def hold(self) -> AsyncIterator[None]:
+        """Keep time still while waiting on the outside world (a socket, a server); see :meth:`run_blocking`."""
+        self._holds += 1
+        try:
+            yield
+        finally:
+            self._holds -= 1
+            self._poke()
+
+    def next_due(self) -> float | None:
+        self._drop_cancelled()
+        return self._timers[0][0] if self._timers else None
+
+    def _drop_cancelled(self) -> None:
+        while self._timers and self._timers[0][2].done():
+            heapq.heappop(self._timers)
+
+    def _fire_next(self) -> None:
+        t, _, fut = heapq.heappop(self._timers)
+        self._now = max(self._now, t)
+        fut.set_result(None)
+
+    async def settle(self) -> None:
+        """Let every runnable task run until the loop has nothing left to do at the current time."""
+        loop = asyncio.get_running_loop()
+        while True:
+            for _ in range(3):
+                await asyncio.sleep(0)
+            ready = getattr(loop, "_ready", None)  # CPython's run queue; fall back to a few yields elsewhere
+            if self._holds:
+                await self._wait_change(0.001)
+            elif not ready:
+                return
+
+    async def _wait_change(self, timeout: float | None = None) -> None:
+        if self._changed is None:
+            self._changed = asyncio.Event()
+        self._changed.clear()
+        try:
+            await asyncio.wait_for(self._changed.wait(), timeout)
+        except TimeoutError:
+            pass
+
+    async def advance(self, dt: float) -> None:
+        """Move time forward by ``dt``, firing due timers in order."""
+        end = self._now + dt
+        await self.settle()
+        while (due := self.next_due()) is not None and due <= end:
+            self._fire_next()
+            await self.settle()
+        self._now = end
+        await self.settle()
+
+    async def run_until(self, t: float) -> None:
+        await self.advance(max(0.0, t - self._now))
+
+    def auto(self) -> asyncio.Task[None]:
+        """Start jumping to the next timer whenever everything is idle. Returns the driver task."""
+        if self._driver is None or self._driver.done():
+            self._driver = asyncio.get_running_loop().create_task(self._drive(), name="fake-clock-driver")
+        return self._driver
+
+    async def _drive(self) -> None:
+        while True:
+            await self.settle()
+            if self.next_due() is None:
+                await self._wait_change()
+                continue
+            self._fire_next()
+
+
+async def wait_for(clock: Clock, aw: Awaitable[T], timeout: float) -> T:
+    """`asyncio.wait_for` on the given clock's time, so timeouts also run fast on a fake clock."""
+    task = asyncio.ensure_future(aw)
+    timer = asyncio.ensure_future(clock.sleep(timeout))
+    try:
+        done, _ = await asyncio.wait({task, timer}, return_when=asyncio.FIRST_COMPLETED)
+        if task in done:
+            return task.result()
+        task.cancel()
+        raise TimeoutError(f"timed out after {timeout} s")
+    finally:
+        timer.cancel()

@@ -1,0 +1,1 @@
+"""Hardware: the interfaces every backend implements, and the built-in backends."""

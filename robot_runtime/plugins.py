@@ -1,0 +1,163 @@
+"""Finding and loading plugins with pluggy.
+
+Installed plugins are *discovered* through the ``robot_runtime.plugins`` entry-point group (the built-ins register
+there too); a plugin is *loaded* only when the config names it, by entry-point name or by dotted module path.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pluggy
+
+from . import hookspec
+from .bus import Topic
+from .config import Config, ConfigError, build_section
+from .errors import UserError
+from .hardware.interfaces import Backend
+from .module import Module
+
+GROUP = "robot_runtime.plugins"
+
+
+class PluginError(UserError):
+    """A plugin that cannot be found, imported or used; the message names it."""
+
+
+def discovered() -> dict[str, importlib.metadata.EntryPoint]:
+    """Every installed plugin, by entry-point name."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=GROUP)}
+
+
+def _import(name: str, eps: dict[str, importlib.metadata.EntryPoint]) -> object:
+    if name in eps:
+        try:
+            return eps[name].load()
+        except Exception as e:  # a broken plugin must name itself
+            raise PluginError(f"plugin {name!r} ({eps[name].value}) failed to import: {type(e).__name__}: {e}") from e
+    if "." in name or ":" in name:
+        mod, _, attr = name.partition(":")
+        try:
+            obj: object = importlib.import_module(mod)
+        except ImportError as e:
+            raise PluginError(f"plugin {name!r}: cannot import module {mod!r}: {e}") from e
+        return getattr(obj, attr) if attr else obj
+    known = ", ".join(sorted(eps)) or "none installed"
+    raise PluginError(f"unknown plugin {name!r} (installed: {known})")
+
+
+@dataclass
+class PluginSet:
+    """The loaded plugins and what their hooks contribute."""
+
+    pm: pluggy.PluginManager
+    names: list[str]
+    modules: dict[str, type[Module]] = field(default_factory=dict)
+    owners: dict[str, str] = field(default_factory=dict)  # module name -> plugin name
+    topics: dict[str, Topic[Any]] = field(default_factory=dict)
+    backends: dict[str, type[Backend]] = field(default_factory=dict)
+
+    @property
+    def hook(self) -> Any:
+        return self.pm.hook
+
+    def validate(self, config: Config) -> Config:
+        """Validate every section the loaded modules and backends own; anything unclaimed is an error."""
+        claimed = {"runtime", "source"}
+        for name, cls in self.modules.items():
+            claimed.add(name)
+            config.sections[name] = build_section(cls.Config, config.table(name), f"{config.path}: [{name}]")
+        source_tables = config.raw.get("source", {})
+        if not isinstance(source_tables, dict):
+            raise ConfigError(f"{config.path}: [source] must be a table of [source.<backend>] tables")
+        for bname, table in source_tables.items():
+            if bname not in self.backends:
+                raise ConfigError(
+                    f"{config.path}: [source.{bname}] is not a known source (known: {', '.join(sorted(self.backends))})"
+                )
+            config.sections[f"source.{bname}"] = build_section(
+                self.backends[bname].Config, table, f"{config.path}: [source.{bname}]"
+            )
+        for bname, cls in self.backends.items():
+            config.sections.setdefault(f"source.{bname}", build_section(cls.Config, {}, f"[source.{bname}]"))
+        if self.backends and config.runtime.source not in self.backends:
+            raise ConfigError(
+                f"{config.path}: [runtime] source {config.runtime.source!r} is not a known source "
+                f"(known: {', '.join(sorted(self.backends))})"
+            )
+        for key in config.raw:
+            if key not in claimed:
+                close = [n for n in self.modules if n.startswith(key[:3])]
+                hint = f" (did you mean [{close[0]}]?)" if close else ""
+                raise ConfigError(
+                    f"{config.path}: [{key}] belongs to no loaded plugin{hint}; loaded modules: "
+                    f"{', '.join(sorted(self.modules))}"
+                )
+        return config
+
+
+def load(names: Iterable[str], extra: Iterable[object] = (), core: bool = True) -> PluginSet:
+    """Load the named plugins (and ``extra`` plugin objects, for tests) and collect their contributions.
+
+    With ``core``, the runtime's own contributions (the ``hardware`` module and the built-in backends) come first;
+    they register through the same hooks as everyone else.
+    """
+    pm = pluggy.PluginManager(hookspec.PROJECT)
+    pm.add_hookspecs(hookspec)
+    if core:
+        from . import core_plugin
+
+        pm.register(core_plugin, name="core")
+    eps = discovered()
+    loaded: list[str] = []
+    for name in names:
+        if name in loaded:
+            continue
+        pm.register(_import(name, eps), name=name)
+        loaded.append(name)
+    for i, obj in enumerate(extra):
+        name = getattr(obj, "name", None) or getattr(obj, "__name__", None) or f"extra{i}"
+        pm.register(obj, name=str(name))
+        loaded.append(str(name))
+    ps = PluginSet(pm=pm, names=loaded)
+    for plugin in pm.get_plugins():
+        pname = pm.get_name(plugin) or "?"
+        for impl in pm.hook.robot_runtime_modules.get_hookimpls():
+            if impl.plugin is not plugin:
+                continue
+            for cls in impl.function() or []:
+                if not (isinstance(cls, type) and issubclass(cls, Module)) or not cls.name:
+                    raise PluginError(f"plugin {pname!r} returned {cls!r}: expected a Module subclass with a name")
+                if cls.name in ps.modules and ps.modules[cls.name] is not cls:
+                    raise PluginError(f"module name {cls.name!r} is provided by both {ps.owners[cls.name]!r} and {pname!r}")
+                ps.modules[cls.name] = cls
+                ps.owners[cls.name] = pname
+    for topics in pm.hook.robot_runtime_topics():
+        for t in topics or []:
+            ps.topics[t.name] = t
+    for cls in ps.modules.values():
+        for t in (*cls.publishes, *cls.subscribes):
+            ps.topics.setdefault(t.name, t)
+    for backends in pm.hook.robot_runtime_backends():
+        for b in backends or []:
+            ps.backends[b.name] = b
+    return ps
+
+
+def commands() -> list[Any]:
+    """CLI commands from every installed plugin (enabled or not): tools should work without editing the config."""
+    pm = pluggy.PluginManager(hookspec.PROJECT)
+    pm.add_hookspecs(hookspec)
+    out: list[Any] = []
+    for name, ep in sorted(discovered().items()):
+        try:
+            pm.register(ep.load(), name=name)
+        except Exception:  # a broken plugin must not take the whole CLI down; `plugins` reports it
+            continue
+    for cmds in pm.hook.robot_runtime_commands():
+        out.extend(cmds or [])
+    return out

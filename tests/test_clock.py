@@ -1,0 +1,113 @@
+"""The clocks: fake time moves only when told, jumps when idle, and ticks on a fixed grid."""
+
+import asyncio
+import time
+
+import pytest
+
+from robot_runtime.clock import FakeClock, RealClock, wait_for
+
+
+async def test_fake_clock_only_moves_when_told():
+    clock = FakeClock()
+    woke: list[float] = []
+
+    async def sleeper():
+        await clock.sleep(5.0)
+        woke.append(clock.now())
+
+    task = asyncio.ensure_future(sleeper())
+    await clock.advance(4.9)
+    assert woke == [] and clock.now() == pytest.approx(4.9)
+    await clock.advance(0.2)
+    assert woke == [5.0]
+    assert clock.now() == pytest.approx(5.1)
+    await task
+
+
+async def test_timers_fire_in_time_order_then_insertion_order():
+    clock = FakeClock()
+    order: list[str] = []
+
+    async def at(t: float, name: str):
+        await clock.sleep_until(t)
+        order.append(name)
+
+    tasks = [asyncio.ensure_future(at(t, n)) for t, n in [(3, "c"), (1, "a"), (2, "b1"), (2, "b2")]]
+    await clock.advance(10)
+    assert order == ["a", "b1", "b2", "c"]
+    await asyncio.gather(*tasks)
+
+
+async def test_sixty_seconds_of_three_periodic_publishers_in_under_a_second():
+    clock = FakeClock()
+    counts = {12.5: 0, 2.0: 0, 50.0: 0}
+
+    async def ticker(hz: float):
+        async for t in clock.every(1 / hz):
+            if t >= 60.0 - 1e-9:
+                return
+            counts[hz] += 1
+
+    wall = time.perf_counter()
+    driver = clock.auto()
+    await asyncio.gather(*(ticker(hz) for hz in counts))
+    driver.cancel()
+    elapsed = time.perf_counter() - wall
+    assert counts == {12.5: 750, 2.0: 120, 50.0: 3000}
+    assert elapsed < 1.0, f"60 s of fake time took {elapsed:.2f} s of wall time"
+
+
+async def test_every_skips_missed_ticks_instead_of_bursting():
+    clock = FakeClock()
+    ticks: list[float] = []
+
+    async def slow():
+        async for t in clock.every(1.0):
+            ticks.append(t)
+            if len(ticks) == 1:
+                await clock.sleep(3.5)  # a consumer that falls 3 periods behind
+            if len(ticks) == 3:
+                return
+
+    await asyncio.gather(slow(), clock.advance(10))
+    # ticks 1 and 2 are skipped; the most recent missed one (3) fires once, late, then the grid resumes
+    assert ticks == [0.0, 3.0, 4.0]
+
+
+async def test_run_blocking_holds_fake_time_until_the_thread_is_done():
+    clock = FakeClock()
+    driver = clock.auto()
+    seen: list[float] = []
+
+    def work():
+        time.sleep(0.05)  # real work on a worker thread; fake time must not run ahead meanwhile
+        return 42
+
+    async def timer():
+        await clock.sleep(100)
+        seen.append(clock.now())
+
+    t = asyncio.ensure_future(timer())
+    assert await clock.run_blocking(work) == 42
+    assert seen == [] or seen == [100.0]
+    start_ok = clock.now()
+    await t
+    driver.cancel()
+    assert start_ok == 0.0
+
+
+async def test_wait_for_times_out_on_clock_time():
+    clock = FakeClock()
+    driver = clock.auto()
+    with pytest.raises(TimeoutError):
+        await wait_for(clock, asyncio.Event().wait(), 30.0)
+    assert clock.now() == pytest.approx(30.0)
+    driver.cancel()
+
+
+async def test_real_clock_starts_at_zero_and_sleeps():
+    clock = RealClock()
+    t0 = clock.now()
+    await clock.sleep(0.01)
+    assert 0.0 <= t0 < 0.05 and clock.now() >= t0 + 0.009

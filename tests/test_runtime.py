@@ -1,0 +1,163 @@
+"""Supervision and lifecycle: a crashing module is restarted, the others keep their cadence, shutdown drains."""
+
+from dataclasses import dataclass
+
+import pytest
+
+from robot_runtime import Message, Module, ModuleError, Topic, reliable, setting
+from robot_runtime.testing import plugin
+from robot_runtime.topics import MODULE_STATUS
+
+
+@dataclass(frozen=True)
+class Tick(Message):
+    n: int
+
+
+TICKS = Topic("test.ticks", Tick, reliable())
+POKE = Topic("test.poke", Tick, reliable())
+
+
+class Metronome(Module):
+    """Publishes at 12.5 Hz."""
+
+    name = "metronome"
+    publishes = (TICKS,)
+
+    async def start(self) -> None:
+        self.n = 0
+        self.ctx.every(0.08, self.tick)
+
+    async def tick(self, t: float) -> None:
+        self.n += 1
+        await self.ctx.publish(TICKS, Tick(self.n))
+
+
+class Fragile(Module):
+    """Raises on every poke; counts its starts on the class so restarts are visible."""
+
+    name = "fragile"
+    subscribes = (POKE,)
+    starts = 0
+
+    async def start(self) -> None:
+        type(self).starts += 1
+        self.ctx.subscribe(POKE, self.on_poke)
+
+    async def on_poke(self, msg: Tick) -> None:
+        raise RuntimeError(f"bad poke {msg.n}")
+
+
+class Sink(Module):
+    """Collects reliable ticks slowly, to check that shutdown drains them."""
+
+    name = "sink"
+    got: list[int] = []
+
+    async def start(self) -> None:
+        type(self).got = []
+        self.ctx.subscribe(TICKS, self.on_tick)
+
+    async def on_tick(self, msg: Tick) -> None:
+        await self.ctx.clock.sleep(0.001)
+        self.got.append(msg.n)
+
+
+async def test_crashing_module_is_restarted_with_backoff_and_others_keep_their_cadence(make_runtime):
+    Fragile.starts = 0
+    async with make_runtime([plugin(Metronome, Fragile)]) as h:
+        await h.publish(POKE, Tick(1))
+        assert h.status("fragile") == "crashed"
+        await h.advance(0.6)  # first backoff is 0.5 s
+        assert h.status("fragile") == "running" and Fragile.starts == 2
+        await h.advance(10.0 - 0.6)
+        ticks = h.recorder.of(TICKS)
+        assert len(ticks) == 126  # t = 0, 0.08, ..., 10.0: the crash did not disturb the metronome
+        statuses = [(m.module, m.status) for m in h.recorder.of(MODULE_STATUS)]
+        assert ("fragile", "restarting") in statuses and statuses.count(("fragile", "started")) == 2
+        assert "bad poke 1" in h.runtime.runners["fragile"].last_error
+
+
+async def test_module_crashing_too_often_is_stopped_not_the_runtime(make_runtime):
+    Fragile.starts = 0
+    cfg = {"runtime": {"max_restarts": 2, "restart_window_s": 60.0}}
+    async with make_runtime([plugin(Metronome, Fragile)], config=cfg) as h:
+        for i in range(3):
+            await h.publish(POKE, Tick(i))
+            await h.advance(5.0)
+        assert h.status("fragile") == "failed"
+        assert Fragile.starts == 3
+        assert ("fragile", "failed") in [(m.module, m.status) for m in h.recorder.of(MODULE_STATUS)]
+        assert h.status("metronome") == "running"
+        n = len(h.recorder.of(TICKS))
+        await h.advance(1.0)
+        assert len(h.recorder.of(TICKS)) == n + 12 or len(h.recorder.of(TICKS)) == n + 13
+
+
+class SourceMetronome(Metronome):
+    name = "source_metronome"
+    is_source = True
+
+
+async def test_shutdown_stops_sources_first_then_delivers_every_reliable_message(make_runtime):
+    async with make_runtime([plugin(SourceMetronome, Sink)]) as h:
+        await h.advance(2.0)
+        h.clock.auto()  # the sink sleeps on the clock while draining
+    published = len(h.recorder.of(TICKS))
+    assert published >= 26
+    assert Sink.got == list(range(1, published + 1))
+
+
+class NeedsWeights(Module):
+    name = "needs_weights"
+
+    async def start(self) -> None:
+        raise ModuleError("no weights at /nowhere.pt: run `tools/get_weights.sh`")
+
+
+async def test_module_error_at_start_disables_that_module_only(make_runtime):
+    async with make_runtime([plugin(Metronome, NeedsWeights)]) as h:
+        assert h.status("needs_weights") == "failed"
+        assert "no weights" in h.runtime.runners["needs_weights"].last_error
+        await h.advance(0.5)
+        assert h.status("metronome") == "running" and len(h.recorder.of(TICKS)) == 7
+
+
+@dataclass(frozen=True)
+class GainConfig:
+    gain: float = setting(1.0, min=0.0, max=10.0)
+
+
+class Gain(Module):
+    name = "gain"
+    Config = GainConfig
+
+
+async def test_module_gets_its_validated_config_table(make_runtime):
+    async with make_runtime([plugin(Gain)], config={"gain": {"gain": 2}}) as h:
+        assert h.module("gain").config == GainConfig(gain=2.0)
+
+
+async def test_config_errors_name_the_key(make_runtime):
+    from robot_runtime.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"\[gain\] unknown key 'gian' \(did you mean 'gain'\?\)"):
+        async with make_runtime([plugin(Gain)], config={"gain": {"gian": 2}}):
+            pass
+    with pytest.raises(ConfigError, match=r"\[gain\] gain must be <= 10.0"):
+        async with make_runtime([plugin(Gain)], config={"gain": {"gain": 11}}):
+            pass
+    with pytest.raises(ConfigError, match=r"\[gain\] gain must be float, got 'x'"):
+        async with make_runtime([plugin(Gain)], config={"gain": {"gain": "x"}}):
+            pass
+    with pytest.raises(ConfigError, match=r"\[gian\] belongs to no loaded plugin"):
+        async with make_runtime([plugin(Gain)], config={"gian": {"gain": 1}}):
+            pass
+
+
+async def test_unknown_plugin_name_is_a_clear_error(make_runtime):
+    from robot_runtime.plugins import PluginError
+
+    with pytest.raises(PluginError, match="unknown plugin 'no_such_plugin'"):
+        async with make_runtime(["no_such_plugin"]):
+            pass
