@@ -169,12 +169,12 @@ class Runtime:
 
     async def drain(self, timeout_s: float) -> bool:
         """Wait until no reliable message is queued or being handled; ``timeout_s`` is wall time (a shutdown promise)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s  # wall-clock: shutdown must end within 2 s of real time
         while self.bus.pending_reliable():
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline:  # wall-clock: as above
                 self.log.warning("drain_timeout", pending=self.bus.pending_reliable())
                 return False
-            await asyncio.sleep(0.001)
+            await asyncio.sleep(0.001)  # wall-clock: polling the queues, not waiting for clock time
         return True
 
     async def shutdown(self) -> None:
@@ -212,6 +212,13 @@ class Runtime:
             for sig in installed:
                 loop.remove_signal_handler(sig)
         return self.exit_code
+
+    def graph(self) -> dict[str, dict[str, list[str]]]:
+        """Modules and the topics they publish and subscribe: the architecture view and ``tools/diagram.py``."""
+        return {
+            n: {"publishes": [t.name for t in r.cls.publishes], "subscribes": [t.name for t in r.cls.subscribes]}
+            for n, r in self.runners.items()
+        }
 
     def module_report(self) -> dict[str, dict[str, Any]]:
         return {
