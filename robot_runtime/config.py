@@ -53,7 +53,9 @@ class RuntimeSettings:
     max_restarts: int = setting(5, min=0, help="crashes within restart_window_s before a module is stopped for good")
     restart_window_s: float = setting(60.0, min=0.0)
     restart_backoff_s: float = setting(0.5, min=0.0, help="first restart delay; doubles on each crash, up to 10 s")
-    shutdown_timeout_s: float = setting(1.5, min=0.1, max=10.0, help="time to drain reliable queues at shutdown")
+    shutdown_timeout_s: float = setting(1.5, min=0.1, max=10.0, help="on a signal: time to drain reliable queues")
+    end_linger_s: float = setting(3.0, min=0.0, help="after a finite source ends: clock time for pending decisions")
+    end_drain_s: float = setting(120.0, min=0.1, help="after a finite source ends: wall time to finish queued work")
 
 
 # -- type checking of one value ----------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from .clock import Clock, RealClock
 from .config import Config
 from .module import Context, Module, ModuleError
 from .plugins import PluginSet
-from .topics import MODULE_STATUS, STANDARD_TOPICS, ModuleStatus
+from .topics import MODULE_STATUS, SOURCE_ENDED, STANDARD_TOPICS, ModuleStatus
 
 
 @dataclass
@@ -64,7 +64,9 @@ class Runtime:
         self._stop = asyncio.Event()
         self.stop_reason = ""
         self._background: set[asyncio.Task[Any]] = set()
+        self._drain_s = config.runtime.shutdown_timeout_s
         self.exit_code = 0
+        self.bus.tap(self._watch_source_end)
 
     def logger(self, name: str) -> Any:
         return structlog.get_logger(name).bind(plugin=name)
@@ -119,9 +121,7 @@ class Runtime:
         r.status = "crashed"
         r.last_error = f"{type(exc).__name__}: {exc}"
         self.log.error("module_crashed", module=name, error=r.last_error, exc_info=exc)
-        task = asyncio.get_running_loop().create_task(self._restart(r), name=f"restart:{name}")
-        self._background.add(task)
-        task.add_done_callback(self._background.discard)
+        self._spawn_background(self._restart(r), f"restart:{name}")
 
     async def _restart(self, r: ModuleRunner) -> None:
         await self._teardown(r)
@@ -146,10 +146,27 @@ class Runtime:
 
     # -- running -----------------------------------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
+        """Stop now (a signal, the user): reliable queues get ``shutdown_timeout_s`` to drain."""
         if not self._stop.is_set():
             self.stop_reason = reason
             self.log.info("stop_requested", reason=reason)
             self._stop.set()
+
+    def _watch_source_end(self, topic: Any, msg: Any) -> None:
+        if topic.name == SOURCE_ENDED.name and not self._stop.is_set():
+            self._spawn_background(self._finish(msg.reason), "finish")
+
+    async def _finish(self, reason: str) -> None:
+        """A finite source ran out: let pending timers fire (decisions after the last utterance), then stop,
+        giving queued work (a last transcription, a final estimate) ``end_drain_s`` to complete."""
+        await self.clock.sleep(self.config.runtime.end_linger_s)
+        self._drain_s = self.config.runtime.end_drain_s
+        self.request_stop(reason)
+
+    def _spawn_background(self, coro: Any, name: str) -> None:
+        task = asyncio.get_running_loop().create_task(coro, name=name)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
 
     async def start(self) -> None:
         order = sorted(self.runners.values(), key=lambda r: r.cls.is_source)  # sources last
@@ -184,7 +201,7 @@ class Runtime:
         for r in sources:
             r.status = "stopping"
             await self._teardown(r)
-        await self.drain(self.config.runtime.shutdown_timeout_s)
+        await self.drain(self._drain_s)
         for r in reversed(others):
             r.status = "stopping"
             await self._teardown(r)
