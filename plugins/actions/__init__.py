@@ -1,0 +1,1 @@
+"""Actions: gaze, the embodied explanation on the face, and the verbal explanation."""

@@ -1,0 +1,1 @@
+"""The state controller: an explicit state machine from utterances and estimates to decisions and actions."""
