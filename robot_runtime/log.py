@@ -35,6 +35,16 @@ def _drop_traceback(_: Any, __: str, event: dict[str, Any]) -> dict[str, Any]:
     return event
 
 
+class _CurrentStderr:
+    """Writes to whatever ``sys.stderr`` is at the time of writing (pytest swaps it), not at configure time."""
+
+    def write(self, s: str) -> int:
+        return sys.stderr.write(s)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+
 def configure(level: str = "info", json: bool = False, stream: Any = None, debug: bool = False) -> None:
     lvl = getattr(logging, level.upper(), logging.INFO)
     processors: list[Any] = [
@@ -51,6 +61,6 @@ def configure(level: str = "info", json: bool = False, stream: Any = None, debug
     structlog.configure(
         processors=processors,
         wrapper_class=structlog.make_filtering_bound_logger(lvl),
-        logger_factory=structlog.PrintLoggerFactory(stream or sys.stderr),
+        logger_factory=structlog.PrintLoggerFactory(stream or _CurrentStderr()),  # type: ignore[arg-type]
         cache_logger_on_first_use=False,
     )
