@@ -89,7 +89,10 @@ def cmd_run(a: argparse.Namespace) -> int:
     config = cfg.load(find_config(a.config), _run_overrides(a))
     logsetup.configure(a.log_level or config.runtime.log_level, json=a.log_json, debug=a.debug)
     rt = build_runtime(config)
-    return asyncio.run(run_app(rt, events=a.events, record=a.record, duration=a.duration, echo=not a.quiet))
+    code = asyncio.run(run_app(rt, events=a.events, record=a.record, duration=a.duration, echo=not a.quiet))
+    if rt.fatal_error:
+        print(f"robot-runtime: error: {rt.fatal_error}", file=sys.stderr)
+    return code
 
 
 # -- plugins ---------------------------------------------------------------------------------------------------------

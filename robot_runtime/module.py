@@ -125,6 +125,10 @@ class Context:
         """Ask the runtime to shut down cleanly (a finite source ran out, the user asked)."""
         self._rt.request_stop(reason)
 
+    def fail_run(self, error: str) -> None:
+        """End the whole run with exit code 2 and this one-line error (a source that cannot be opened or read)."""
+        self._rt.fail(self.name, error)
+
     @property
     def runtime_config(self) -> Any:
         """The ``[runtime]`` table, read-only (source name, paths)."""

@@ -66,6 +66,7 @@ class Runtime:
         self._background: set[asyncio.Task[Any]] = set()
         self._drain_s = config.runtime.shutdown_timeout_s
         self.exit_code = 0
+        self.fatal_error: str | None = None
         self.bus.tap(self._watch_source_end)
 
     def logger(self, name: str) -> Any:
@@ -151,6 +152,14 @@ class Runtime:
             self.stop_reason = reason
             self.log.info("stop_requested", reason=reason)
             self._stop.set()
+
+    def fail(self, module: str, error: str) -> None:
+        """A module says the run cannot go on (its source is missing or broken): stop with exit code 2."""
+        if self.fatal_error is None:
+            self.fatal_error = error
+            self.exit_code = 2
+            self.log.error("run_failed", module=module, error=error)
+        self.request_stop(f"{module} failed")
 
     def _watch_source_end(self, topic: Any, msg: Any) -> None:
         if topic.name == SOURCE_ENDED.name and not self._stop.is_set():

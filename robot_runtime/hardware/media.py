@@ -1,0 +1,367 @@
+"""Reading media files: audio at 16 kHz int16 and video as timestamped RGB frames, on one timeline.
+
+Audio goes through soundfile for WAV/FLAC/OGG (exact, fast) and through PyAV (FFmpeg) for everything else,
+including the audio track of a video. Resampling is polyphase (``scipy.signal.resample_poly``), so a 44.1 kHz file
+keeps its duration and has no aliasing. Video goes through PyAV, which on these machines decodes faster than
+``cv2.VideoCapture`` and gives real presentation times, so audio and video of one file share a timeline.
+
+Every failure is a :class:`MediaError` whose message is one line naming the file.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import UserError
+
+RATE = 16000
+
+
+class MediaError(UserError):
+    """A media file that cannot be used: missing, not media, empty, corrupt. The message is one line."""
+
+    user_error = True
+
+
+def _check_exists(path: Path) -> None:
+    if not path.exists():
+        raise MediaError(f"{path}: no such file")
+    if path.is_dir():
+        raise MediaError(f"{path}: is a directory, not a media file")
+    if path.stat().st_size == 0:
+        raise MediaError(f"{path}: empty file (0 bytes)")
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+@functools.lru_cache(maxsize=8)
+def _lowpass(up: int, down: int) -> np.ndarray:
+    """The anti-aliasing filter ``resample_poly`` designs by default (Kaiser, beta 5), designed once per ratio."""
+    from scipy.signal import firwin
+
+    m = max(up, down)
+    return firwin(2 * 10 * m + 1, 1.0 / m, window=("kaiser", 5.0)).astype(np.float32)
+
+
+def _poly(x: np.ndarray, up: int, down: int) -> np.ndarray:
+    from scipy.signal import resample_poly
+
+    return resample_poly(x, up, down, axis=0, window=_lowpass(up, down).copy())  # it scales its window in place
+
+
+def resample(x: np.ndarray, rate_in: int, rate_out: int = RATE) -> np.ndarray:
+    """Polyphase resampling of float audio ``(n, channels)`` along time."""
+    if rate_in == rate_out or len(x) == 0:
+        return x
+    g = math.gcd(int(rate_in), int(rate_out))
+    return _poly(x, rate_out // g, rate_in // g).astype(np.float32)
+
+
+def to_int16(x: np.ndarray) -> np.ndarray:
+    """Float audio in [-1, 1] to int16, clipping instead of wrapping."""
+    return np.clip(np.round(x * 32767.0), -32768, 32767).astype(np.int16)
+
+
+def _read_soundfile(path: Path) -> tuple[np.ndarray, int] | None:
+    """(float32 (n, ch), rate), or None if libsndfile does not know the format (then FFmpeg gets a try)."""
+    import soundfile as sf
+
+    try:
+        with sf.SoundFile(str(path)) as f:
+            rate = f.samplerate
+            data = f.read(dtype="float32", always_2d=True)
+    except sf.LibsndfileError:
+        return None
+    except (RuntimeError, ValueError) as e:  # header readable, data not
+        raise MediaError(f"{path}: corrupt or truncated audio ({_one_line(e)})") from None
+    return data, rate
+
+
+def _frame_to_float(frame: object, channels: int) -> np.ndarray:
+    """A decoded audio frame as float32 ``(n, channels)`` in [-1, 1], whatever its sample format."""
+    x = frame.to_ndarray()  # type: ignore[attr-defined]  # planar: (channels, n); packed: (1, n * channels)
+    x = x.T if frame.format.is_planar else x.reshape(-1, channels)  # type: ignore[attr-defined]
+    if x.dtype.kind == "f":
+        return x.astype(np.float32, copy=False)
+    if x.dtype == np.uint8:
+        return (x.astype(np.float32) - 128.0) / 128.0
+    return x.astype(np.float32) / float(np.iinfo(x.dtype).max)
+
+
+def _read_av(path: Path) -> tuple[np.ndarray, int, float]:
+    """(float32 (n, ch), rate, start time on the container timeline) of the first audio stream, via FFmpeg."""
+    import av
+
+    try:
+        container = av.open(str(path))
+    except av.error.FFmpegError as e:
+        raise MediaError(f"{path}: not a readable audio or video file ({_one_line(e)})") from None
+    with container:
+        if not container.streams.audio:
+            raise MediaError(f"{path}: has no audio track")
+        stream = container.streams.audio[0]
+        rate = stream.codec_context.sample_rate or stream.rate
+        channels = stream.codec_context.channels or 1
+        parts: list[np.ndarray] = []
+        first_time: float | None = None
+        try:
+            for frame in container.decode(stream):
+                if first_time is None and frame.time is not None:
+                    first_time = float(frame.time)
+                parts.append(_frame_to_float(frame, channels))
+        except av.error.FFmpegError as e:
+            raise MediaError(f"{path}: corrupt or truncated audio ({_one_line(e)})") from None
+        origin = container.start_time / 1e6 if container.start_time is not None else 0.0
+    data = np.concatenate(parts) if parts else np.zeros((0, channels), np.float32)
+    return data, rate, max(0.0, (first_time or 0.0) - origin)
+
+
+@dataclass(frozen=True, eq=False)
+class Audio:
+    """Decoded audio: int16 samples ``(n, channels)`` at ``rate``, the first one at ``start`` on the file's timeline."""
+
+    samples: np.ndarray
+    rate: int
+    start: float = 0.0
+    source_rate: int = 0
+
+    @property
+    def duration(self) -> float:
+        return len(self.samples) / self.rate
+
+
+def read_audio(path: str | os.PathLike[str], rate: int = RATE) -> Audio:
+    """Decode any audio file or the audio track of a video; see :func:`load_audio`."""
+    p = Path(path)
+    _check_exists(p)
+    got = _read_soundfile(p)
+    if got is not None:
+        data, src_rate = got
+        start = 0.0
+    else:
+        data, src_rate, start = _read_av(p)
+    if len(data) == 0:
+        raise MediaError(f"{p}: audio has 0 samples")
+    if not np.isfinite(data).all():
+        raise MediaError(f"{p}: corrupt audio (non-finite samples)")
+    return Audio(to_int16(resample(data, src_rate, rate)), rate, start, src_rate)
+
+
+def load_audio(path: str | os.PathLike[str], rate: int = RATE) -> np.ndarray:
+    """The whole audio of ``path`` as int16 ``(n, channels)`` at ``rate`` Hz (channels kept as in the file)."""
+    return read_audio(path, rate).samples
+
+
+# -- video ------------------------------------------------------------------------------------------------------------
+class VideoReader:
+    """Frames of a video file as ``(time, rgb)``: time in seconds on the file's timeline (the container start is 0),
+    the same timeline :func:`read_audio` uses for the file's own audio track.
+
+    Opening decodes the first frame, so a file that is not a video fails here and not halfway through a run.
+    Iterate once; each iteration re-opens the file, so iterating again starts over.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], threads: bool = True, strict: bool = True) -> None:
+        import av
+
+        self.path = Path(path)
+        _check_exists(self.path)
+        self._threads = threads
+        self._strict = strict  # a file with fewer frames than its index promises is an error
+        container, decoder, first = self._open()
+        # Kept open: the first iteration goes on from this frame instead of opening and decoding it again.
+        self._pending: tuple[Any, Iterator[Any], Any] | None = (container, decoder, first)
+        s = container.streams.video[0]
+        rate = s.average_rate or s.guessed_rate
+        self.fps = float(rate) if rate else 25.0
+        self.width, self.height = int(s.codec_context.width), int(s.codec_context.height)
+        self.origin = container.start_time / 1e6 if container.start_time is not None else 0.0
+        self.duration = container.duration / 1e6 if container.duration else 0.0
+        self._indexed = int(s.frames)  # 0 when the container does not say (fragmented MP4, some MKV)
+        self.frame_count = self._indexed or int(round(self.duration * self.fps))
+
+    def _open(self) -> tuple[Any, Iterator[Any], Any]:
+        import av
+
+        try:
+            container = av.open(str(self.path))
+        except av.error.FFmpegError as e:
+            raise MediaError(f"{self.path}: not a readable video ({_one_line(e)})") from None
+        try:
+            if not container.streams.video:
+                raise MediaError(f"{self.path}: has no video track")
+            stream = container.streams.video[0]
+            if self._threads:
+                stream.thread_type = "FRAME"  # whole-frame threading: the fastest for a file read start to end
+            decoder = container.decode(stream)
+            try:
+                first = next(decoder, None)
+            except av.error.FFmpegError as e:
+                raise MediaError(f"{self.path}: corrupt video ({_one_line(e)})") from None
+            if first is None:
+                raise MediaError(f"{self.path}: video has 0 frames")
+        except BaseException:
+            container.close()
+            raise
+        return container, decoder, first
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height)"""
+        return self.width, self.height
+
+    def close(self) -> None:
+        """Close the file kept open since opening (iterating closes its own)."""
+        if self._pending is not None:
+            self._pending[0].close()
+            self._pending = None
+
+    def __iter__(self) -> Iterator[tuple[float, np.ndarray]]:
+        import av
+
+        pending, self._pending = self._pending, None
+        container, decoder, first = pending if pending is not None else self._open()
+        try:
+            n = 0
+            frame = first
+            try:
+                while frame is not None:
+                    t = float(frame.time) - self.origin if frame.time is not None else n / self.fps
+                    yield max(0.0, t), frame.to_ndarray(format="rgb24")
+                    n += 1
+                    frame = next(decoder, None)
+            except av.error.FFmpegError as e:
+                raise MediaError(
+                    f"{self.path}: corrupt or truncated video after {n} of {self.frame_count} frames ({_one_line(e)})"
+                ) from None
+            # Threaded decoding can end quietly on a cut file: the index says how many frames there should be.
+            if self._strict and self._indexed and n < self._indexed - 1:
+                raise MediaError(f"{self.path}: truncated video: {n} of {self._indexed} frames decodable")
+        finally:
+            container.close()
+
+
+def open_video(path: str | os.PathLike[str]) -> VideoReader:
+    """Open a video for reading; ``for t, rgb in open_video(p)``. Raises :class:`MediaError`."""
+    return VideoReader(path)
+
+
+def has_audio(path: str | os.PathLike[str]) -> bool:
+    """Whether a (video) file has an audio track."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            return bool(c.streams.audio)
+    except av.error.FFmpegError:
+        return False
+
+
+class _ChunkedResampler:
+    """Polyphase resampling of a stream, chunk by chunk, giving the same samples as one :func:`resample` call on
+    the whole signal: each chunk is filtered with ``pad`` input samples of context each side, and chunk borders fall
+    on multiples of ``down`` input samples, so output samples line up exactly."""
+
+    def __init__(self, rate_in: int, rate_out: int, channels: int, chunk_s: float = 0.5) -> None:
+        g = math.gcd(int(rate_in), int(rate_out))
+        self.up, self.down = rate_out // g, rate_in // g
+        half = 10 * max(self.up, self.down) / self.up  # the filter's half-length, in input samples
+        self.pad = int(math.ceil((half + 1) / self.down)) * self.down
+        self.step = max(1, int(rate_in * chunk_s) // self.down) * self.down
+        self.parts: list[np.ndarray] = [np.zeros((self.pad, channels), np.float32)]  # silence before, as resample
+        self.have = self.pad
+
+    def _emit(self, final: bool) -> Iterator[np.ndarray]:
+        need = 2 * self.pad + self.step
+        if self.have < need and not (final and self.have > self.pad):
+            return
+        buf = np.concatenate(self.parts)
+        while len(buf) >= need or (final and len(buf) > self.pad):
+            take = self.step if len(buf) >= need else len(buf) - self.pad
+            seg = buf[: self.pad + take + self.pad]
+            if len(seg) < self.pad + take + self.pad:  # the end: silence after, as resample assumes
+                seg = np.concatenate([seg, np.zeros((self.pad + take + self.pad - len(seg), seg.shape[1]), np.float32)])
+            y = _poly(seg, self.up, self.down)
+            lo = self.pad * self.up // self.down
+            yield to_int16(y[lo:lo + -(-take * self.up // self.down)])  # ceil, as resample_poly sizes its output
+            buf = buf[take:]
+        self.parts, self.have = [buf], len(buf)
+
+    def feed(self, x: np.ndarray) -> Iterator[np.ndarray]:
+        self.parts.append(x)
+        self.have += len(x)
+        yield from self._emit(final=False)
+
+    def flush(self) -> Iterator[np.ndarray]:
+        yield from self._emit(final=True)
+
+
+class AudioStream:
+    """Audio decoded while it is read, for sources that play a file start to end (any length, little memory).
+
+    FFmpeg decodes; resampling to ``rate`` Hz is the same polyphase filter as :func:`read_audio`, applied chunk by
+    chunk. Channels are kept. Opening decodes the first packet, so a file without audio fails here, not mid-run.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], rate: int = RATE) -> None:
+        import av
+
+        self.path, self.rate = Path(path), rate
+        _check_exists(self.path)
+        try:
+            self._container = av.open(str(self.path))
+        except av.error.FFmpegError as e:
+            raise MediaError(f"{self.path}: not a readable audio or video file ({_one_line(e)})") from None
+        try:
+            if not self._container.streams.audio:
+                raise MediaError(f"{self.path}: has no audio track")
+            stream = self._container.streams.audio[0]
+            self.channels = stream.codec_context.channels or 1
+            self.source_rate = int(stream.codec_context.sample_rate or stream.rate)
+            self._decoder = self._container.decode(stream)
+            try:
+                self._first = next(self._decoder, None)
+            except av.error.FFmpegError as e:
+                raise MediaError(f"{self.path}: corrupt audio ({_one_line(e)})") from None
+            if self._first is None or self._first.samples == 0:
+                raise MediaError(f"{self.path}: audio has 0 samples")
+            origin = self._container.start_time / 1e6 if self._container.start_time is not None else 0.0
+            self.start = max(0.0, float(self._first.time) - origin) if self._first.time is not None else 0.0
+        except BaseException:
+            self._container.close()
+            raise
+
+    def chunks(self) -> Iterator[np.ndarray]:
+        """int16 ``(n, channels)`` arrays of varying length, in order; iterate once."""
+        import av
+
+        same = self.source_rate == self.rate
+        rs = None if same else _ChunkedResampler(self.source_rate, self.rate, self.channels)
+        frame = self._first
+        try:
+            while frame is not None:
+                x = _frame_to_float(frame, self.channels)
+                if rs is None:
+                    yield to_int16(x)
+                else:
+                    yield from rs.feed(x)
+                frame = next(self._decoder, None)
+            if rs is not None:
+                yield from rs.flush()
+        except av.error.FFmpegError as e:
+            raise MediaError(f"{self.path}: corrupt or truncated audio ({_one_line(e)})") from None
+        finally:
+            self._container.close()
+
+    def close(self) -> None:
+        self._container.close()
