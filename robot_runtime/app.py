@@ -16,18 +16,21 @@ from .topics import DECISION, ESTIMATE, TRANSCRIPT, UTTERANCE_ENDED, UTTERANCE_S
 DASHBOARD_SOURCES = ("webcam", "demo")
 
 
-def effective_plugins(config: cfg.Config) -> list[str]:
-    """The plugin list with the dashboard switched on or off as ``[runtime] dashboard`` says."""
-    names = [n for n in config.runtime.plugins if n != "dashboard"]
+def dashboard_on(config: cfg.Config) -> bool:
+    """``[runtime] dashboard``: "on", "off", or "auto" (served for the webcam and demo sources)."""
     mode = config.runtime.dashboard
-    if mode == "on" or (mode == "auto" and config.runtime.source in DASHBOARD_SOURCES and "dashboard" in config.runtime.plugins):
-        names.append("dashboard")
-    return names
+    return mode == "on" or (mode == "auto" and config.runtime.source in DASHBOARD_SOURCES)
 
 
 def build_runtime(config: cfg.Config, extra: tuple[object, ...] = (), core: bool = True) -> Runtime:
-    plugins = pl.load(effective_plugins(config), extra=extra, core=core)
-    plugins.validate(config)
+    names = list(config.runtime.plugins)
+    want = dashboard_on(config)
+    if want and "dashboard" not in names:
+        names.append("dashboard")
+    plugins = pl.load(names, extra=extra, core=core)
+    plugins.validate(config)  # the [dashboard] table is checked even when the dashboard is off for this source
+    if not want and "dashboard" in names:
+        plugins.modules.pop("dashboard", None)
     clock = FakeClock() if config.runtime.clock == "fake" else RealClock()
     return Runtime(config, plugins, clock)
 

@@ -119,6 +119,7 @@ class FakeClock(_ClockBase):
         self._holds = 0
         self._changed: asyncio.Event | None = None
         self._driver: asyncio.Task[None] | None = None
+        self._settling: set[asyncio.Task[object] | None] = set()
 
     def now(self) -> float:
         return self._now
@@ -168,16 +169,34 @@ class FakeClock(_ClockBase):
         fut.set_result(None)
 
     async def settle(self) -> None:
-        """Let every runnable task run until the loop has nothing left to do at the current time."""
+        """Let every runnable task run until the loop has nothing left to do at the current time.
+
+        Several tasks may settle at once (a test and a simulated camera both advancing): each one's own wake-up
+        sits in the run queue, so only work scheduled by *other* tasks counts as "not idle yet".
+        """
         loop = asyncio.get_running_loop()
-        while True:
-            for _ in range(3):
-                await asyncio.sleep(0)
-            ready = getattr(loop, "_ready", None)  # CPython's run queue; fall back to a few yields elsewhere
-            if self._holds:
-                await self._wait_change(0.001)
-            elif not ready:
-                return
+        me = asyncio.current_task()
+        self._settling.add(me)
+        try:
+            while True:
+                for _ in range(3):
+                    await asyncio.sleep(0)
+                if self._holds:
+                    await self._wait_change(0.001)
+                elif not self._others_ready(loop):
+                    return
+        finally:
+            self._settling.discard(me)
+
+    def _others_ready(self, loop: asyncio.AbstractEventLoop) -> bool:
+        ready = getattr(loop, "_ready", None)  # CPython's run queue
+        if ready is None:  # another loop implementation: a few yields is the best we can do
+            return False
+        for handle in ready:
+            owner = getattr(getattr(handle, "_callback", None), "__self__", None)
+            if owner not in self._settling:
+                return True
+        return False
 
     async def _wait_change(self, timeout: float | None = None) -> None:
         if self._changed is None:

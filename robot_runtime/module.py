@@ -125,6 +125,15 @@ class Context:
         """Ask the runtime to shut down cleanly (a finite source ran out, the user asked)."""
         self._rt.request_stop(reason)
 
+    def modules(self) -> dict[str, type[Module]]:
+        """The module classes of this run, by name (their topics draw the architecture view)."""
+        return dict(self._rt.plugins.modules)
+
+    @property
+    def hooks(self) -> Any:
+        """The plugins' hook relay, to collect contributions such as dashboard panels."""
+        return self._rt.plugins.hook
+
     def fail_run(self, error: str) -> None:
         """End the whole run with exit code 2 and this one-line error (a source that cannot be opened or read)."""
         self._rt.fail(self.name, error)

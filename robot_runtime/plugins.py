@@ -39,15 +39,17 @@ def _import(name: str, eps: dict[str, importlib.metadata.EntryPoint]) -> object:
             return eps[name].load()
         except Exception as e:  # a broken plugin must name itself
             raise PluginError(f"plugin {name!r} ({eps[name].value}) failed to import: {type(e).__name__}: {e}") from e
-    if "." in name or ":" in name:
-        mod, _, attr = name.partition(":")
-        try:
-            obj: object = importlib.import_module(mod)
-        except ImportError as e:
+    mod, _, attr = name.partition(":")
+    try:
+        obj: object = importlib.import_module(mod)  # a module path named in the config
+    except ModuleNotFoundError as e:
+        if e.name != mod.split(".")[0] and e.name != mod:
             raise PluginError(f"plugin {name!r}: cannot import module {mod!r}: {e}") from e
-        return getattr(obj, attr) if attr else obj
-    known = ", ".join(sorted(eps)) or "none installed"
-    raise PluginError(f"unknown plugin {name!r} (installed: {known})")
+        known = ", ".join(sorted(eps)) or "none installed"
+        raise PluginError(f"unknown plugin {name!r} (installed: {known}; or give a module path)") from None
+    except Exception as e:
+        raise PluginError(f"plugin {name!r} failed to import: {type(e).__name__}: {e}") from e
+    return getattr(obj, attr) if attr else obj
 
 
 @dataclass
@@ -114,15 +116,16 @@ def load(names: Iterable[str], extra: Iterable[object] = (), core: bool = True) 
         pm.register(core_plugin, name="core")
     eps = discovered()
     loaded: list[str] = []
-    for name in names:
-        if name in loaded:
-            continue
-        pm.register(_import(name, eps), name=name)
+    def add(obj: object, name: str) -> None:
+        if name in loaded or pm.is_registered(obj):  # named twice, or by name and as an object
+            return
+        pm.register(obj, name=name)
         loaded.append(name)
+
+    for name in names:
+        add(_import(name, eps), name)
     for i, obj in enumerate(extra):
-        name = getattr(obj, "name", None) or getattr(obj, "__name__", None) or f"extra{i}"
-        pm.register(obj, name=str(name))
-        loaded.append(str(name))
+        add(obj, str(getattr(obj, "name", None) or getattr(obj, "__name__", None) or f"extra{i}"))
     ps = PluginSet(pm=pm, names=loaded)
     for plugin in pm.get_plugins():
         pname = pm.get_name(plugin) or "?"

@@ -90,6 +90,7 @@ def runtime_config(plugin_names: Iterable[str] = (), data: dict[str, Any] | None
     runtime = dict(raw.get("runtime", {}))
     runtime.setdefault("plugins", list(plugin_names))
     runtime["clock"] = "fake"
+    runtime.setdefault("dashboard", "off")  # tests that want it pass the dashboard plugin or say "on"
     raw["runtime"] = runtime
     return cfg.load(data=raw, overrides=list(overrides))
 

@@ -111,3 +111,21 @@ async def test_real_clock_starts_at_zero_and_sleeps():
     t0 = clock.now()
     await clock.sleep(0.01)
     assert 0.0 <= t0 < 0.05 and clock.now() >= t0 + 0.009
+
+
+async def test_two_tasks_can_settle_and_advance_at_once():
+    """A test and a simulated sensor both driving the fake clock must not wait on each other forever."""
+    clock = FakeClock()
+    ticks = 0
+
+    async def camera():
+        nonlocal ticks
+        while True:
+            ticks += 1
+            await clock.advance(0.08)
+
+    task = asyncio.ensure_future(camera())
+    for _ in range(20):
+        await asyncio.wait_for(clock.settle(), timeout=2.0)
+    task.cancel()
+    assert ticks >= 1
