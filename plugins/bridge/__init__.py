@@ -1,0 +1,1 @@
+"""The bridge plugin: the bus of one runtime extended to others over Zenoh (split deployments)."""
