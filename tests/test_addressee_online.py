@@ -171,3 +171,111 @@ def test_online_grad_cam_equals_grad_cam_through_the_whole_sequence() -> None:
     cam = torch.relu((g[0, 11].mean((1, 2), keepdim=True) * acts).sum(0))
     up = torch.nn.functional.interpolate(cam[None, None], size=(50, 50), mode="bilinear", align_corners=False)[0, 0]
     np.testing.assert_allclose(result.saliency, (up / up.max()).numpy(), atol=1e-4)
+
+
+# -- the fast path (FrameViT kernel + vector-sized small layers) against the modules ------------------------------
+def module_path(model: torch.nn.Module, prep: FacePrep | None = None) -> OnlineEstimator:
+    """The estimator without its ViT kernel: every frame through ``model.embed`` and the temporal modules."""
+    est = OnlineEstimator(model, prep)
+    est._kernel = None
+    return est
+
+
+@pytest.mark.parametrize("name", ["xae", "m1", "m1m2", "m1m3"])
+def test_fast_path_equals_the_module_path_frame_by_frame(name: str) -> None:
+    """Every cached per-frame quantity (r, K, V, GRU state, modality weights, attention rows) of the fast path is the
+    modules' own, to float32 rounding, on real face crops."""
+    crops, poses = astronaut_frames(12, seed=5)
+    torch.manual_seed(1)
+    model = build_named(name).eval()
+    fast, slow = OnlineEstimator(model), module_path(model)
+    assert fast._kernel is not None
+    for c, p in zip(crops, poses):
+        fast.add_frame(c, p)
+        slow.add_frame(c, p)
+    for rows in ("_r", "_h", "_k", "_v", "_s", "_att"):
+        a, b = getattr(fast, rows), getattr(slow, rows)
+        assert a.n == b.n
+        torch.testing.assert_close(a[:], b[:], atol=1e-5, rtol=0)
+    got, want = fast.estimate(), slow.estimate()
+    np.testing.assert_allclose(got.probs, want.probs, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(got.saliency, want.saliency, atol=1e-7, rtol=0)
+
+
+def test_vit_kernel_uses_the_checkpoint_face_statistics() -> None:
+    """The kernel folds the normalisation into the patch embedding: with other statistics it must still equal the
+    face model on FacePrep's output for those statistics."""
+    from robot_runtime_plugins.addressee.models import FrameViT
+
+    crops, _ = astronaut_frames(4, seed=6)
+    model = build_named("xae").eval()
+    prep = FacePrep((0.3, 0.5, 0.7), (0.1, 0.2, 0.3))
+    kernel = FrameViT(model.face, prep.mean, prep.std)
+    for crop in crops:
+        with torch.no_grad():
+            want, want_att = model.face(prep(crop)[None])
+        got, att = kernel(crop)
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+        torch.testing.assert_close(att, want_att[0], atol=1e-6, rtol=0)
+        torch.testing.assert_close(att.sum(-1), torch.ones(6), atol=1e-6, rtol=0)
+
+
+def test_fast_path_follows_weights_loaded_after_it_was_built() -> None:
+    """load_state_dict after the estimator exists (in-place copies): the folded patch embedding is rebuilt, the views
+    see the new weights, and the estimate is still the full-sequence one of the loaded model."""
+    crops, poses = random_frames(10, seed=7)
+    model = build_named("xae").eval()
+    online = OnlineEstimator(model)
+    torch.manual_seed(123)
+    model.load_state_dict(build_named("xae").state_dict())
+    for c, p in zip(crops, poses):
+        online.add_frame(c, p)
+    full = estimate_full(model, crops, poses)
+    np.testing.assert_allclose(online.estimate().probs, full["probs"], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(online.estimate().frame_weights, full["frame_weights"], atol=1e-5, rtol=0)
+
+
+def test_fast_path_refuses_bad_frames_with_the_module_path_messages() -> None:
+    online = OnlineEstimator(build_named("xae").eval())
+    with pytest.raises(ValueError, match=r"face crops must be \(\.\.\., 50, 50, 3\) RGB, got \(50, 50\)"):
+        online.add_frame(np.zeros((50, 50), np.uint8), np.zeros(54, np.float32))
+    with pytest.raises(ValueError, match=r"pose must be \(54,\), got \(53,\)"):
+        online.add_frame(np.zeros((50, 50, 3), np.uint8), np.zeros(53, np.float32))
+    assert online.n_frames == 0
+
+
+def test_long_utterance_grows_the_caches_and_a_reset_leaves_earlier_results_alone() -> None:
+    from robot_runtime_plugins.addressee.online import _Rows
+
+    rows = _Rows(3, capacity=2)
+    for i in range(5):
+        rows.append(torch.full((1, 3), float(i)))
+    assert rows.n == 5 and torch.equal(rows[:, 0], torch.arange(5.0))
+
+    crops, poses = random_frames(6, seed=8)
+    online = OnlineEstimator(build_named("xae").eval())
+    for c, p in zip(crops[:3], poses[:3]):
+        online.add_frame(c, p)
+    first = online.estimate()
+    kept = first.modality_weights.copy()
+    online.reset()
+    for c, p in zip(crops[3:], poses[3:]):
+        online.add_frame(c, p)
+    assert np.array_equal(first.modality_weights, kept)  # its own copy, not a view of the reused cache
+
+
+def test_fast_path_takes_replaced_parameters_at_reset() -> None:
+    """Parameters replaced by new objects (not updated in place) are taken at the next utterance (reset)."""
+    crops, poses = random_frames(10, seed=9)
+    model = build_named("xae").eval()
+    online = OnlineEstimator(model)
+    torch.manual_seed(5)
+    fc1, pose_fc2 = model.face.vit.blocks[2].mlp.fc1, model.pose.fc2
+    fc1.weight = torch.nn.Parameter(torch.randn_like(fc1.weight) * 0.3)
+    pose_fc2.weight = torch.nn.Parameter(torch.randn_like(pose_fc2.weight) * 0.3)
+    online.reset()
+    for c, p in zip(crops, poses):
+        online.add_frame(c, p)
+    full = estimate_full(model, crops, poses)
+    np.testing.assert_allclose(online.estimate().probs, full["probs"], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(online.estimate().modality_weights, full["modality_weights"], atol=1e-5, rtol=0)

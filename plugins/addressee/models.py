@@ -36,6 +36,7 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Literal, NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -199,6 +200,137 @@ class FaceViT(nn.Module):
         v.train(was)
 
 
+class FrameViT:
+    """M1 on one uint8 crop, for online inference: :class:`FaceViT` on ``FacePrep(crop)``, in fewer, larger ops.
+
+    Why: 145 tokens x 42 dims is so small that the cost is in the number of operations and in timm's fused attention,
+    whose CPU kernel is slow for head dimension 7. The arithmetic is the same, rounding aside (checked here at
+    construction, and against the sequence forward in the tests):
+
+    * the normalisation ``(u / 255 - mean) / std`` and the stride-4 patch convolution are one (144, 48) x (48, 42)
+      matmul on the raw pixels, whose bias carries the positional embedding; the CLS row (token + position 0) is a
+      constant;
+    * attention runs transposed: ``qkv^T = W_qkv h^T``, so the score and the value products are plain batched GEMMs;
+    * the last block computes the CLS query only (as :class:`FaceViT`): its softmax row is the returned attention.
+
+    The folded constants are rebuilt whenever the weights they come from change (their version counters move with
+    ``load_state_dict`` or an optimiser step); every other weight is used in place (views). Parameters replaced by
+    new objects are taken up by :meth:`refresh` (the online estimator calls it at each reset).
+    """
+
+    def __init__(
+        self, face: FaceViT, mean: torch.Tensor | tuple[float, ...], std: torch.Tensor | tuple[float, ...]
+    ) -> None:
+        v = face.vit
+        _check_plain_vit(v)
+        self.face = face
+        self.mean = torch.as_tensor(mean, dtype=torch.float64).reshape(3)
+        self.std = torch.as_tensor(std, dtype=torch.float64).reshape(3)
+        a = v.blocks[0].attn
+        self.heads, self.head_dim, self.dim = a.num_heads, a.head_dim, v.embed_dim
+        self.scale = float(a.scale)
+        self.tokens = 1 + GRID * GRID
+        # scores of blocks 0..depth-2, rows padded to a multiple of 8 with -inf (softmax weight 0): the row softmax
+        # then runs on whole SIMD vectors. Reused for every frame: not thread-safe, like the estimator that owns it.
+        self._scores = torch.full((self.heads, self.tokens, -(-self.tokens // 8) * 8), -math.inf)
+        self.refresh()
+        self._check_against(face)
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        """Take the face model's weights again: needed only after parameters were replaced rather than updated in
+        place (in-place updates reach the views, and the folded constants follow their version counters)."""
+        v, d = self.face.vit, self.dim
+        self.blocks = [
+            (blk.norm1.weight, blk.norm1.bias, blk.norm1.eps, blk.attn.qkv.weight, blk.attn.qkv.bias.unsqueeze(1),
+             blk.attn.proj.weight, blk.attn.proj.bias, blk.norm2.weight, blk.norm2.bias, blk.norm2.eps,
+             blk.mlp.fc1.weight, blk.mlp.fc1.bias, blk.mlp.fc2.weight, blk.mlp.fc2.bias)
+            for blk in v.blocks
+        ]
+        last = v.blocks[-1].attn
+        self.last_q = (last.qkv.weight[:d], last.qkv.bias[:d])
+        self.last_kv = (last.qkv.weight[d:], last.qkv.bias[d:].unsqueeze(1))
+        self.norm = (v.norm.weight, v.norm.bias, v.norm.eps)
+        self.head = (v.head.weight, v.head.bias)
+        self._sources = (v.patch_embed.proj.weight, v.patch_embed.proj.bias, v.pos_embed, v.cls_token)
+        self._fold()
+
+    def _fold(self) -> None:
+        """Normalisation into the patch weights, positions into the biases (in float64, then rounded once)."""
+        w, b, pos, cls = (t.detach().to(torch.float64) for t in self._sources)
+        w = w / (255.0 * self.std.view(1, 3, 1, 1))  # (D, 3, 4, 4) on raw 0..255 pixels
+        b = b - (w * (255.0 * self.mean).view(1, 3, 1, 1)).sum((1, 2, 3))
+        # pixel order of a patch row: (i, j, c), as the crop's memory lays them out
+        self.patch_w = w.permute(2, 3, 1, 0).reshape(PATCH * PATCH * 3, self.dim).to(torch.float32).contiguous()
+        self.patch_b = (b + pos[0, 1:]).to(torch.float32).contiguous()  # (144, D)
+        self.cls_row = (cls[0, 0] + pos[0, 0]).to(torch.float32).view(1, self.dim)
+        self._key = tuple(t._version for t in self._sources)
+
+    @torch.inference_mode()
+    def __call__(self, crop: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(50, 50, 3) RGB crop, 0..255 (uint8, as FacePrep takes it) -> ((1, face_out) embedding, (heads, 145)
+        the last block's CLS attention). Inference only: dropout is off."""
+        if self._key != tuple(t._version for t in self._sources):
+            self._fold()
+        g = GRID * PATCH
+        pix = np.ascontiguousarray(crop[:g, :g].reshape(GRID, PATCH, GRID, PATCH, 3).transpose(0, 2, 1, 3, 4))
+        patches = torch.from_numpy(pix.reshape(GRID * GRID, -1).astype(np.float32))  # (144, 48) raw pixels
+        x = torch.cat((self.cls_row, torch.addmm(self.patch_b, patches, self.patch_w)))
+        H, hd, N, D = self.heads, self.head_dim, self.tokens, self.dim
+        for g1, b1, e1, w_qkv, b_qkv, w_p, b_p, g2, b2, e2, w1, c1, w2, c2 in self.blocks[:-1]:
+            qkv = torch.addmm(b_qkv, w_qkv, F.layer_norm(x, (D,), g1, b1, e1).t())  # (3D, N)
+            q = qkv[:D].view(H, hd, N).transpose(1, 2)
+            self._scores[:, :, :N].baddbmm_(q, qkv[D : 2 * D].view(H, hd, N), beta=0.0, alpha=self.scale)
+            a = self._scores.softmax(-1)[:, :, :N]  # the -inf padding weighs 0
+            o = torch.bmm(qkv[2 * D :].view(H, hd, N), a.transpose(1, 2)).view(D, N)  # (attention @ v)^T
+            x = x + F.linear(o.t(), w_p, b_p)
+            x = x + F.linear(F.gelu(F.linear(F.layer_norm(x, (D,), g2, b2, e2), w1, c1)), w2, c2)
+        g1, b1, e1, _, _, w_p, b_p, g2, b2, e2, w1, c1, w2, c2 = self.blocks[-1]
+        h = F.layer_norm(x, (D,), g1, b1, e1)
+        kv = torch.addmm(self.last_kv[1], self.last_kv[0], h.t())  # (2D, N)
+        q = F.linear(h[:1], *self.last_q) * self.scale
+        w = torch.bmm(q.view(H, 1, hd), kv[:D].view(H, hd, N)).softmax(-1)  # (H, 1, N): the real attention row
+        c = x[:1] + F.linear(torch.bmm(kv[D:].view(H, hd, N), w.transpose(1, 2)).view(1, D), w_p, b_p)
+        c = c + F.linear(F.gelu(F.linear(F.layer_norm(c, (D,), g2, b2, e2), w1, c1)), w2, c2)
+        return F.linear(F.layer_norm(c, (D,), *self.norm), *self.head), w[:, 0]
+
+    @torch.no_grad()
+    def _check_against(self, face: FaceViT) -> None:
+        crop = np.random.default_rng(0).integers(0, 256, (CROP, CROP, 3), dtype=np.uint8)
+        x = torch.from_numpy(crop).to(torch.float32).div(255.0).movedim(-1, -3)
+        x = (x - self.mean.view(3, 1, 1).float()) / self.std.view(3, 1, 1).float()
+        was = face.training
+        face.eval()
+        ref, ref_att = face(x[None])
+        face.train(was)
+        got, att = self(crop)
+        if not (torch.allclose(got, ref, atol=1e-4, rtol=1e-4) and torch.allclose(att, ref_att[0], atol=1e-6, rtol=0)):
+            raise RuntimeError("the online ViT kernel does not reproduce FaceViT: timm changed")
+
+
+def _check_plain_vit(v: nn.Module) -> None:
+    """Refuse a ViT with parts :class:`FrameViT` leaves out (layer scale, q/k norms, registers, other pooling...)."""
+    identity = (nn.Identity, nn.Dropout)
+    pe = v.patch_embed
+    ok = (
+        isinstance(v.norm_pre, identity) and isinstance(v.patch_drop, identity) and isinstance(v.fc_norm, identity)
+        and isinstance(v.head_drop, identity) and isinstance(pe.norm, nn.Identity) and v.reg_token is None
+        and v.cls_token is not None and not v.no_embed_class and not v.dynamic_img_size and v.global_pool == "token"
+        and v.attn_pool is None and isinstance(v.norm, nn.LayerNorm) and isinstance(v.head, nn.Linear)
+        and tuple(pe.proj.kernel_size) == (PATCH, PATCH) and tuple(pe.proj.stride) == (PATCH, PATCH)
+        and tuple(pe.proj.padding) == (0, 0) and pe.proj.bias is not None and v.pos_embed is not None
+    )
+    for blk in v.blocks:
+        a, m = blk.attn, blk.mlp
+        plain = (blk.ls1, blk.ls2, blk.drop_path1, blk.drop_path2, a.q_norm, a.k_norm, a.norm, a.attn_drop,
+                 a.proj_drop, m.norm, m.drop1, m.drop2)
+        ok = ok and all(isinstance(x, identity) for x in plain) and getattr(a, "gate", None) is None
+        ok = ok and isinstance(m.act, nn.GELU) and m.act.approximate == "none" and a.qkv.bias is not None
+        ok = ok and isinstance(blk.norm1, nn.LayerNorm) and isinstance(blk.norm2, nn.LayerNorm)
+    if not ok:
+        raise RuntimeError("unexpected timm VisionTransformer layout for the online ViT kernel")
+
+
 class FaceCNN(nn.Module):
     """The IAE face CNN. Returns the last convolution's output too, for Grad-CAM."""
 
@@ -299,8 +431,8 @@ class RecurrentAttention(nn.Module):
 
     def readout(self, h: torch.Tensor, K: torch.Tensor, V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Last state (B, qk), keys (B, k, qk), values (B, k, v) -> (logits (B, 3), frame weights c (B, k))."""
-        c = (torch.einsum("bkd,bd->bk", K, h) * self.scale).softmax(dim=-1)
-        u = torch.tanh(torch.einsum("bk,bkv->bv", c, V))
+        c = (torch.bmm(K, h.unsqueeze(-1)).squeeze(-1) * self.scale).softmax(dim=-1)  # bmm: einsum's own cost
+        u = torch.tanh(torch.bmm(c.unsqueeze(1), V).squeeze(1))  # is most of an estimate's
         return self.out(u), c
 
     def forward(self, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -5,13 +5,18 @@ against recomputing the whole utterance through the network at 10, 50 and 150 fr
 
 ``ratio_150`` = recompute_ms_150 / (frame_ms_p50 + final_ms_p50): what an estimate at frame 150 costs online
 (its new frame plus the readout) against running the 150 frames through ``model.forward``, both measured here.
-The weights are random (timings do not depend on them). The last line is a JSON object.
+``module_path_frame_ms_p50`` is the same estimator without its ViT kernel (``model.embed`` through timm's blocks,
+the previous implementation), fed the same frames alternately with the fast one so both see the same machine load;
+``speedup`` is their ratio. The ``*_cpu_*`` figures are this thread's CPU time (``time.thread_time``): on a shared,
+loaded machine the wall-clock figures include time the thread waited for a core. The weights are random (timings do
+not depend on them). The last line is a JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
@@ -52,18 +57,25 @@ def main() -> int:
     crops = rng.integers(0, 256, (a.frames, 50, 50, 3), dtype=np.uint8)
     poses = rng.uniform(-1, 1, (a.frames, 54)).astype(np.float32)
 
+    load_before = os.getloadavg()[0]
     warm = OnlineEstimator(model)  # first calls allocate; keep them out of the figures
     for i in range(10):
         warm.add_frame(crops[i], poses[i])
     warm.estimate()
     estimate_full(model, crops[:10], poses[:10])
 
-    online = OnlineEstimator(model)
-    frame_ms = []
+    online, reference = OnlineEstimator(model), OnlineEstimator(model)
+    reference._kernel = None  # the module path: what add_frame ran before the ViT kernel
+    wall: dict[str, list[float]] = {"online": [], "reference": []}
+    cpu: dict[str, list[float]] = {"online": [], "reference": []}
     for i in range(a.frames):
-        t = time.perf_counter()
-        online.add_frame(crops[i], poses[i])
-        frame_ms.append((time.perf_counter() - t) * 1e3)
+        for name, est in (("online", online), ("reference", reference)):
+            t, c = time.perf_counter(), time.thread_time()
+            est.add_frame(crops[i], poses[i])
+            cpu[name].append((time.thread_time() - c) * 1e3)
+            wall[name].append((time.perf_counter() - t) * 1e3)
+    frame_ms = wall["online"]
+    gap = float(np.abs(online.estimate().probs - reference.estimate().probs).max())
 
     def final() -> None:
         r = online.estimate()
@@ -76,10 +88,15 @@ def main() -> int:
         recompute[n] = float(np.median(ms(lambda n=n: estimate_full(model, crops[:n], poses[:n]), a.reps)))
 
     f50, fin50 = float(np.median(frame_ms)), float(np.median(final_ms))
+    ref50 = float(np.median(wall["reference"]))
+    c50, cref50 = float(np.median(cpu["online"])), float(np.median(cpu["reference"]))
     gflops = matmul_gflops()
     print(f"{a.network}: {count_parameters(model):,} parameters, torch {torch.__version__}, 1 thread "
           f"({gflops:.0f} GFLOP/s on a 512x512 float32 matmul)")
     print(f"online frame (embed + fusion + K/V + one GRU step): p50 {f50:.2f} ms, p90 {np.percentile(frame_ms, 90):.2f} ms")
+    print(f"  CPU time p50 {c50:.2f} ms; module path (previous implementation), same frames alternately: "
+          f"p50 {ref50:.2f} ms wall, {cref50:.2f} ms CPU: x{ref50 / f50:.2f} wall, x{cref50 / c50:.2f} CPU; "
+          f"probabilities equal to {gap:.1e}")
     print(f"estimate at {a.frames} frames (readout, saliency, cue, sentence): p50 {fin50:.3f} ms")
     for n, v in recompute.items():
         print(f"recompute {n:>3} frames through forward: {v:.1f} ms")
@@ -89,7 +106,10 @@ def main() -> int:
         "network": a.network, "frames": a.frames, "frame_ms_p50": round(f50, 3), "final_ms_p50": round(fin50, 3),
         "recompute_ms_10": round(recompute[10], 2), "recompute_ms_50": round(recompute[50], 2),
         f"recompute_ms_{a.frames}": round(recompute[a.frames], 2), f"ratio_{a.frames}": round(ratio, 1),
-        "cpu_matmul_gflops": round(gflops, 1),
+        "cpu_matmul_gflops": round(gflops, 1), "frame_cpu_ms_p50": round(c50, 3),
+        "module_path_frame_ms_p50": round(ref50, 3), "module_path_frame_cpu_ms_p50": round(cref50, 3),
+        "speedup": round(ref50 / f50, 2), "speedup_cpu": round(cref50 / c50, 2), "paths_prob_gap": gap,
+        "loadavg_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }))
     return 0
 
