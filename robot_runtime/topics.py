@@ -51,6 +51,10 @@ class HeadState(Message):
     azimuth: float
     elevation: float
     vergence: float = 0.0
+    # Where the camera looks: the head's orientation when the camera rides on it, 0 for a fixed camera
+    # (webcam, file). Image positions map to robot-centric angles through this (robot_runtime.geometry).
+    camera_azimuth: float = 0.0
+    camera_elevation: float = 0.0
 
 
 @dataclass(frozen=True)

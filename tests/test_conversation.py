@@ -55,7 +55,7 @@ class World(Module):
     async def _tick(self, t: float) -> None:
         step = 150.0 * 0.08
         self.head += max(-step, min(step, self.target - self.head))
-        await self.ctx.publish(HEAD_STATE, HeadState(azimuth=self.head, elevation=0.0))
+        await self.ctx.publish(HEAD_STATE, HeadState(azimuth=self.head, elevation=0.0, camera_azimuth=self.head))
         seen = []
         for tid, az in self.people.items():
             rel = az - self.head

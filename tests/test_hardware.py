@@ -73,8 +73,9 @@ async def test_clip_plays_as_one_timeline():
         assert h.recorder.topics().index(SOURCE_ENDED.name) > h.recorder.topics().index(FRAME.name)
         assert h.recorder.of(SOURCE_ENDED)[0].reason == f"end of {CLIP.name}"
         assert h.runtime.stop_reason == f"end of {CLIP.name}"
-        assert h.clock.now() == pytest.approx(10.0, abs=0.03)
-        assert len(h.recorder.of(HEAD_STATE)) == pytest.approx(200, abs=3)  # 20 Hz over 10 s
+        linger = h.runtime.config.runtime.end_linger_s  # the runtime lets pending decisions complete
+        assert h.clock.now() == pytest.approx(10.0 + linger, abs=0.03)
+        assert len(h.recorder.of(HEAD_STATE)) == pytest.approx(20 * (10 + linger), abs=3)  # 20 Hz while running
 
 
 @needs_data
@@ -105,7 +106,8 @@ async def test_audio_alone_and_mono_mixdown():
         assert not h.recorder.of(FRAME)
         chunks = h.recorder.of(AUDIO)
         assert [c.start for c in chunks] == pytest.approx([i * 0.02 for i in range(len(chunks))])
-        assert h.clock.now() == pytest.approx((len(chunks) - 1) * 0.02)  # the last block starts at 2.74 s
+        linger = h.runtime.config.runtime.end_linger_s
+        assert h.clock.now() == pytest.approx((len(chunks) - 1) * 0.02 + linger)  # the last block starts at 2.74 s
     async with running(config=file_config(CLIP, mono=True), core=True) as h:
         await play(h)
         assert h.recorder.of(AUDIO)[0].samples.shape == (320, 1)

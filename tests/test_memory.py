@@ -24,11 +24,11 @@ def frame(t: float, *people: Person, index: int = 0) -> Perception:
 
 
 def test_image_left_of_centre_is_positive_azimuth():
-    assert image_to_angles(W / 2, H / 2, (W, H), (0.0, 0.0), 60.0) == pytest.approx((0.0, 0.0))
-    az, el = image_to_angles(0.0, 0.0, (W, H), (10.0, 0.0), 60.0)  # top-left corner
+    assert image_to_angles(W / 2, H / 2, (W, H), 60.0) == pytest.approx((0.0, 0.0))
+    az, el = image_to_angles(0.0, 0.0, (W, H), 60.0, camera=(10.0, 0.0))  # top-left corner
     assert az == pytest.approx(40.0)  # head 10 + half the field of view
     assert el > 0  # up
-    az, _ = image_to_angles(W, H / 2, (W, H), (0.0, 0.0), 60.0)
+    az, _ = image_to_angles(W, H / 2, (W, H), 60.0)
     assert az == pytest.approx(-30.0)
     assert [side_of(a, (-15.0, 15.0)) for a in (20.0, 15.0, 0.0, -15.0, -15.1)] == [
         "left", "front", "front", "front", "right"]
@@ -75,7 +75,7 @@ async def test_memory_updates_at_2_hz_exactly(make_runtime):
 
 async def test_azimuth_from_head_and_image_and_forgetting(make_runtime):
     async with make_runtime([memory_plugin], config={"memory": {"forget_s": 5.0, "vanish_s": 3.0}}) as h:
-        await h.publish(HEAD_STATE, HeadState(azimuth=30.0, elevation=0.0))
+        await h.publish(HEAD_STATE, HeadState(azimuth=30.0, elevation=0.0, camera_azimuth=30.0))
         await h.advance(0.1)
         await h.publish(PERCEPTION, frame(h.clock.now(), person(7, W / 2), person(8, W)))
         await h.advance(0.5)
@@ -85,7 +85,7 @@ async def test_azimuth_from_head_and_image_and_forgetting(make_runtime):
         assert p8.azimuth == pytest.approx(0.0) and p8.side == "front"
         assert h.recorder.of(MEMORY)[-1].people == (p7, p8)
         # the head turns away (to the right) and keeps seeing nothing: both are out of view but remembered ...
-        await h.publish(HEAD_STATE, HeadState(azimuth=-60.0, elevation=0.0))
+        await h.publish(HEAD_STATE, HeadState(azimuth=-60.0, elevation=0.0, camera_azimuth=-60.0))
         for k in range(1, 40):  # frames keep coming, with nobody in them
             await h.publish(PERCEPTION, frame(h.clock.now(), index=k))
             await h.advance(0.08)
@@ -93,6 +93,16 @@ async def test_azimuth_from_head_and_image_and_forgetting(make_runtime):
         await h.advance(2.5)  # ... until forget_s = 5 s have passed without seeing them
         assert len(mem) == 0
         assert h.recorder.of(MEMORY)[-1].people == ()
+
+
+async def test_a_fixed_camera_keeps_people_where_they_are_when_the_head_turns(make_runtime):
+    """A webcam or a file does not turn with the (virtual) head: image positions map through the camera's own axis."""
+    async with make_runtime([memory_plugin]) as h:
+        await h.publish(HEAD_STATE, HeadState(azimuth=40.0, elevation=0.0))  # camera_azimuth stays 0
+        await h.advance(0.1)
+        await h.publish(PERCEPTION, frame(h.clock.now(), person(7, W / 2)))
+        await h.advance(0.5)
+        assert h.runtime.services["memory"].where(7).azimuth == pytest.approx(0.0)
 
 
 async def test_person_vanishes_when_the_camera_looks_there_and_sees_nobody(make_runtime):
@@ -112,13 +122,13 @@ async def test_looking_back_at_someone_remembered_does_not_forget_them_at_once(m
     async with make_runtime([memory_plugin], config=cfg) as h:
         await h.publish(PERCEPTION, frame(h.clock.now(), person(3, W / 2)))  # at 0 deg
         await h.advance(0.5)
-        await h.publish(HEAD_STATE, HeadState(azimuth=-60.0, elevation=0.0))  # look away for 10 s
+        await h.publish(HEAD_STATE, HeadState(azimuth=-60.0, elevation=0.0, camera_azimuth=-60.0))  # look away for 10 s
         for k in range(1, 125):
             await h.publish(PERCEPTION, frame(h.clock.now(), index=k))
             await h.advance(0.08)
         mem = h.runtime.services["memory"]
         assert mem.where(3) is not None and not mem.where(3).in_view
-        await h.publish(HEAD_STATE, HeadState(azimuth=0.0, elevation=0.0))  # look back: nobody there any more
+        await h.publish(HEAD_STATE, HeadState(azimuth=0.0, elevation=0.0, camera_azimuth=0.0))  # look back: nobody there any more
         for k in range(125, 125 + 20):  # 1.6 s of empty frames: not yet
             await h.publish(PERCEPTION, frame(h.clock.now(), index=k))
             await h.advance(0.08)

@@ -87,9 +87,9 @@ def frame_with(*people: tuple[int, float], index: int = 0, t: float = 0.0) -> Pe
 
 
 def test_image_left_is_robot_left():
-    assert azimuth_of(100, W, 0.0, 60.0) > 0 > azimuth_of(540, W, 0.0, 60.0)
-    assert azimuth_of(320, W, 10.0, 60.0) == pytest.approx(10.0)
-    assert azimuth_of(0, W, 0.0, 60.0) == pytest.approx(30.0)
+    assert azimuth_of(100, W, 60.0) > 0 > azimuth_of(540, W, 60.0)
+    assert azimuth_of(320, W, 60.0) == pytest.approx(0.0)
+    assert azimuth_of(0, W, 60.0) == pytest.approx(30.0)
 
 
 async def test_speaker_is_the_person_whose_mouth_moves(make_runtime):

@@ -88,7 +88,7 @@ class ICubBackend(Backend):
             opened.append(port)
             return port
 
-        devices = Devices(finite=False)
+        devices = Devices(finite=False, camera_on_head=True)
         if c.camera_port:
             devices.camera = ICubCamera(await stream(c.camera_port, "cam:i", "latest"), t0)
         if c.audio_port:

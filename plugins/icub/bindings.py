@@ -175,7 +175,7 @@ async def open_with_bindings(c: Any, clock: Any, log: Any) -> Devices:
         await port.open()
         return port
 
-    devices = Devices(finite=False, extra={"yarp_transport": "bindings"})
+    devices = Devices(finite=False, camera_on_head=True, extra={"yarp_transport": "bindings"})
     if c.camera_port:
         devices.camera = BindingsCamera(yarp, c.camera_port, f"{me}/cam:i", clock)
     if c.audio_port:

@@ -76,13 +76,13 @@ class MemoryModule(Module):
         return best
 
     def _on_head(self, msg: HeadState) -> None:
-        self._heads.append((msg.t, msg.azimuth, msg.elevation))
+        self._heads.append((msg.t, msg.camera_azimuth, msg.camera_elevation))  # where the camera looked
 
     def _on_perception(self, msg: Perception) -> None:
         head = self._head_at(msg.frame_time)
         for p in msg.people:
             x, y = p.box.center
-            az, el = image_to_angles(x, y, msg.image_size, head, self.config.hfov_deg)
+            az, el = image_to_angles(x, y, msg.image_size, self.config.hfov_deg, camera=head)
             self._seen.append(Observation(p.track_id, az, el, msg.frame_time))
         if self._last_frame is None or msg.frame_time > self._last_frame:
             self._last_frame = msg.frame_time

@@ -4,10 +4,9 @@ Three cues, each scored in [0, 1] per person in view and combined with configura
 
 * **mouth**: how much the mouth opening (``vision.mouth``) varies since the utterance began, relative to the person
   whose mouth moves most; talking moves the jaw, listening does not.
-* **direction**: when the hearing plugin gives a sound direction, how close the person's azimuth is to it. Convention
-  (the runtime's): azimuth is robot-centric, positive to the robot's **left**; the camera looks the way the head
-  looks and its image is not mirrored, so a person left of the image centre (``x < w/2``) is on the robot's left,
-  at azimuth ``head azimuth + atan((w/2 - x) / f)`` (the same pinhole model as the spatial memory).
+* **direction**: when the hearing plugin gives a sound direction, how close the person's azimuth is to it. Both are
+  measured from the sensors' own axis (the microphones sit with the camera): azimuth positive to the **left**, so a
+  person left of the image centre (``x < w/2``) is at ``atan((w/2 - x) / f)`` (:mod:`robot_runtime.geometry`).
 * **centre**: nearness to the image centre, since the robot turns its gaze to the voice.
 
 The choice is published on utterance start (with whatever is known then), again when the sound direction arrives,
@@ -23,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from robot_runtime.config import setting
+from robot_runtime.geometry import image_to_angles
 from robot_runtime.module import Module
 from robot_runtime.topics import (
-    HEAD_STATE, PERCEPTION, SOUND_DIRECTION, SPEAKER, UTTERANCE_ENDED, UTTERANCE_STARTED, HeadState, Perception,
+    PERCEPTION, SOUND_DIRECTION, SPEAKER, UTTERANCE_ENDED, UTTERANCE_STARTED, Perception,
     SoundDirection, Speaker, UtteranceEnded, UtteranceStarted,
 )
 
@@ -57,15 +57,17 @@ class Cues:
     total: float
 
 
-def azimuth_of(x: float, width: int, head_azimuth: float, hfov_deg: float) -> float:
-    """Robot-centric azimuth of image column ``x`` (degrees, positive left), pinhole camera."""
-    f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-    return head_azimuth + float(np.degrees(np.arctan2(width / 2.0 - x, f)))
+def azimuth_of(x: float, width: int, hfov_deg: float) -> float:
+    """Azimuth of image column ``x`` from the camera's axis (degrees, positive left).
+
+    The microphones sit with the camera (both on the robot's head, or both in a webcam), so the sound direction is
+    compared in that shared frame; where the head points does not enter.
+    """
+    return image_to_angles(x, 0.0, (width, 1), hfov_deg)[0]
 
 
 def score_people(
-    frame: Perception, mouth_motion: dict[int, float], sound_azimuth: float | None, head_azimuth: float,
-    c: SpeakerConfig,
+    frame: Perception, mouth_motion: dict[int, float], sound_azimuth: float | None, c: SpeakerConfig,
 ) -> list[Cues]:
     """The cues of everyone in ``frame``, best first."""
     w, _ = frame.image_size
@@ -78,7 +80,7 @@ def score_people(
         direction = None
         total = c.mouth_weight * mouth + c.centre_weight * centre
         if sound_azimuth is not None:
-            diff = abs(azimuth_of(cx, w, head_azimuth, c.hfov_deg) - sound_azimuth)
+            diff = abs(azimuth_of(cx, w, c.hfov_deg) - sound_azimuth)
             direction = max(0.0, 1.0 - diff / c.direction_tolerance_deg)
             total += c.direction_weight * direction
         out.append(Cues(p.track_id, mouth, direction, centre, total))
@@ -107,26 +109,22 @@ class SpeakerModule(Module):
     name = "speaker"
     Config = SpeakerConfig
     publishes = (SPEAKER,)
-    subscribes = (UTTERANCE_STARTED, UTTERANCE_ENDED, SOUND_DIRECTION, PERCEPTION, MOUTH, HEAD_STATE)
+    subscribes = (UTTERANCE_STARTED, UTTERANCE_ENDED, SOUND_DIRECTION, PERCEPTION, MOUTH)
 
     async def start(self) -> None:
         self.utterance: UtteranceStarted | None = None
         self.sound: SoundDirection | None = None
-        self.head_azimuth = 0.0
         self.frame: Perception | None = None
         self.current: Speaker | None = None
         self._current_total = 0.0
         self._mouth: dict[int, deque[tuple[float, float]]] = defaultdict(lambda: deque(maxlen=250))
         for topic, handler in (
             (UTTERANCE_STARTED, self.on_start), (UTTERANCE_ENDED, self.on_end), (SOUND_DIRECTION, self.on_sound),
-            (PERCEPTION, self.on_perception), (MOUTH, self.on_mouth), (HEAD_STATE, self.on_head),
+            (PERCEPTION, self.on_perception), (MOUTH, self.on_mouth),
         ):
             self.ctx.subscribe(topic, handler)
 
     # -- inputs -------------------------------------------------------------------------------------------------
-    async def on_head(self, msg: HeadState) -> None:
-        self.head_azimuth = msg.azimuth
-
     async def on_mouth(self, msg: MouthOpening) -> None:
         for tid, opening in msg.openings:
             self._mouth[tid].append((msg.frame_time, opening))
@@ -174,7 +172,7 @@ class SpeakerModule(Module):
                 await self._publish(Speaker(uid, None, "nobody in view"), 0.0)
             return
         sound_az = self.sound.azimuth if self.sound is not None else None
-        ranked = score_people(frame, self.mouth_motion(), sound_az, self.head_azimuth, self.config)
+        ranked = score_people(frame, self.mouth_motion(), sound_az, self.config)
         best = ranked[0]
         cur = self.current
         if not force and cur is not None and cur.track_id == best.track_id:

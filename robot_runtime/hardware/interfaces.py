@@ -100,6 +100,7 @@ class Devices:
     face: Face | None = None
     voice: Voice | None = None
     finite: bool = False  # a file or a demo: the runtime stops when it runs out
+    camera_on_head: bool = False  # a robot's eye camera turns with the head; a webcam or a file does not
     extra: dict[str, Any] = field(default_factory=dict)
 
 

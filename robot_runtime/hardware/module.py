@@ -160,7 +160,9 @@ class HardwareModule(Module):
         if self.devices is None or self.devices.head is None:
             return
         az, el = self.devices.head.orientation()
-        await self.ctx.publish(HEAD_STATE, HeadState(azimuth=az, elevation=el))
+        cam = (az, el) if self.devices.camera_on_head else (0.0, 0.0)
+        await self.ctx.publish(HEAD_STATE, HeadState(azimuth=az, elevation=el, camera_azimuth=cam[0],
+                                                     camera_elevation=cam[1]))
 
     async def _look(self, m: LookAt) -> None:
         assert self.devices is not None and self.devices.head is not None
