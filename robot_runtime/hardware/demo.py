@@ -1,8 +1,10 @@
-"""The ``demo`` source, the embedded default: a 20 s built-in scene (three people, four utterances addressed to the
-robot, to the left and to the right), played like a file, finite. ``robot-runtime run`` with no arguments plays it.
+"""The ``demo`` source, the embedded default: a 31 s built-in scene (two people and the robot, three utterances
+addressed to the robot, to the person on the robot's left and to the one on its right, each followed by a pause
+long enough for the robot to answer), played like a file, finite. ``robot-runtime run`` with no arguments plays it.
 
 The scene is made by ``tools/make_demo_scene.py`` (espeak-ng speech and scikit-image's public-domain astronaut
-photo); ``scene.csv`` beside it is what the scene intends: ``utterance_start,utterance_end,addressee,speaker,text``.
+photo, its head turned toward the addressee); ``scene.csv`` beside it is what the scene intends:
+``utterance_start,utterance_end,addressee,speaker,text``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from .interfaces import Backend, Devices
 
 SCENE_DIR = Path(__file__).resolve().parent / "demo_scene"
 SCENE_VIDEO = SCENE_DIR / "scene.mp4"
-SCENE_AUDIO = SCENE_DIR / "scene.wav"
+SCENE_AUDIO = SCENE_DIR / "scene.flac"  # stereo 16 kHz; FLAC keeps the folder under 3 MB
 SCENE_TRUTH = SCENE_DIR / "scene.csv"
 
 
@@ -27,7 +29,7 @@ class Utterance:
     start: float
     end: float
     addressee: str  # ROBOT | LEFT | RIGHT
-    speaker: str  # left | centre | right
+    speaker: str  # left | right (the side of the image, which is the robot's side)
     text: str
 
 
