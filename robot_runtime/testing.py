@@ -5,7 +5,8 @@ Fixtures:
 * ``fake_clock`` - a :class:`~robot_runtime.clock.FakeClock` at 0;
 * ``make_runtime`` - ``async with make_runtime([MyPlugin], config={...}) as h:`` starts a runtime on a fake clock
   with the given plugins (objects or names) and yields a :class:`Harness`;
-* ``recorder`` - ``recorder(bus)`` collects everything published on a bus.
+* ``recorder`` - ``recorder(bus)`` collects everything published on a bus;
+* ``logs`` - the structlog records emitted during the test, as dicts (``event``, ``plugin``, fields).
 
 ``async def`` tests run in a fresh event loop, no extra plugin needed. A typical test::
 
@@ -21,10 +22,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import inspect
-from collections.abc import AsyncIterator, Callable, Iterable
+from collections.abc import AsyncIterator, Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
 import pytest
+import structlog
+import structlog.testing
 
 from . import config as cfg
 from .app import build_runtime
@@ -144,6 +147,12 @@ def make_runtime() -> Callable[..., contextlib.AbstractAsyncContextManager[Harne
 @pytest.fixture
 def recorder() -> Callable[[Bus], Recorder]:
     return Recorder
+
+
+@pytest.fixture
+def logs() -> Iterator[list[dict[str, Any]]]:
+    with structlog.testing.capture_logs() as records:
+        yield records
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -108,11 +108,11 @@ async def test_module_publishes_an_early_and_a_final_direction_per_utterance(mak
     assert len(directions) > len(ended)  # early estimates came too
 
 
-async def test_module_with_one_channel_publishes_nothing_and_says_so_once(make_runtime, capsys) -> None:
+async def test_module_with_one_channel_publishes_nothing_and_says_so_once(make_runtime, logs) -> None:
     x = speech(0.0, 9.0).astype(np.int16)
     directions, ended, _ = await _run(make_runtime, x)
     assert ended and directions == []
-    assert capsys.readouterr().out.count("sound_direction_off") == 1
+    assert [r["event"] for r in logs].count("sound_direction_off") == 1
 
 
 def test_a_real_stereo_recording_of_a_man_facing_the_microphone_is_front() -> None:
