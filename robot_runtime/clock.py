@@ -179,8 +179,7 @@ class FakeClock(_ClockBase):
         self._settling.add(me)
         try:
             while True:
-                for _ in range(3):
-                    await asyncio.sleep(0)
+                await asyncio.sleep(0)
                 if self._holds:
                     await self._wait_change(0.001)
                 elif not self._others_ready(loop):

@@ -127,8 +127,7 @@ def load(names: Iterable[str], extra: Iterable[object] = (), core: bool = True) 
     for i, obj in enumerate(extra):
         add(obj, str(getattr(obj, "name", None) or getattr(obj, "__name__", None) or f"extra{i}"))
     ps = PluginSet(pm=pm, names=loaded)
-    for plugin in pm.get_plugins():
-        pname = pm.get_name(plugin) or "?"
+    for pname, plugin in pm.list_name_plugin():  # registration order: the config's order, reproducibly
         for impl in pm.hook.robot_runtime_modules.get_hookimpls():
             if impl.plugin is not plugin:
                 continue

@@ -31,3 +31,18 @@ def test_readme_names_the_ci_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "README.md" in ci
     assert re.search(r"^bash tools/install.sh && .*-m pytest", README, flags=re.M)
+
+
+def test_readme_architecture_diagram_is_current():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("diagram", ROOT / "tools" / "diagram.py")
+    diagram = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diagram)
+    assert diagram.readme_block(ROOT / "config.toml") in README, "run: python tools/diagram.py --update-readme"
+
+
+def test_readme_shows_the_controller_transition_table():
+    from robot_runtime_plugins.controller.table import markdown
+
+    assert markdown().strip() in README
