@@ -109,7 +109,9 @@ class Context:
     def _task_done(self, task: asyncio.Task[Any]) -> None:
         self.tasks.discard(task)
         if not task.cancelled() and task.exception() is not None:
-            self._rt.module_crashed(self.name, task.exception())
+            where = task.get_name()  # "<module><-<topic>" for a subscription's handler
+            topic = where.partition("<-")[2] or None
+            self._rt.module_crashed(self.name, task.exception(), topic=topic)
 
     # -- services ------------------------------------------------------------------------------------------------
     def provide(self, name: str, service: object) -> None:

@@ -114,14 +114,15 @@ class Runtime:
         if MODULE_STATUS.name in self.bus.topics:
             await self.bus.publish(MODULE_STATUS, ModuleStatus(r.name, status, error, {"restarts": r.restarts}))  # type: ignore[arg-type]
 
-    def module_crashed(self, name: str, exc: BaseException) -> None:
-        """Called by a module's context when one of its tasks raised."""
+    def module_crashed(self, name: str, exc: BaseException, topic: str | None = None) -> None:
+        """Called by a module's context when one of its tasks raised (``topic``: in that topic's handler)."""
         r = self.runners.get(name)
         if r is None or r.status in ("crashed", "failed", "stopped", "stopping"):
             return
         r.status = "crashed"
         r.last_error = f"{type(exc).__name__}: {exc}"
-        self.log.error("module_crashed", module=name, error=r.last_error, exc_info=exc)
+        self.log.error("module_crashed", module=name, error=r.last_error, exc_info=exc,
+                       **({"topic": topic} if topic else {}))
         self._spawn_background(self._restart(r), f"restart:{name}")
 
     async def _restart(self, r: ModuleRunner) -> None:

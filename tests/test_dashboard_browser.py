@@ -270,7 +270,9 @@ def demo_runtime() -> Any:
 
     names = [f"robot_runtime_plugins.{p}.plugin" for p in PIPELINE]
     config = cfg.load(data={"runtime": {"plugins": names, "clock": "real", "source": "demo", "dashboard": "off"},
-                            "dashboard": {"port": 0}})
+                            "dashboard": {"port": 0},
+                            # the packaged XAE checkpoint: its estimates carry an attention map and modality weights
+                            "addressee": {"estimator": "xae"}})
     try:
         return build_runtime(config, extra=(plugin,), core=True)
     except (PluginError, ImportError) as e:
@@ -302,17 +304,12 @@ async def test_the_dashboard_on_the_demo_source(tmp_path):
         # an estimate of the first utterance reaches the attention and input panels
         await wait_js(driver, "document.getElementById('inputs-caption').textContent.startsWith('utterance')", 40)
         est = estimates[-1]
-        if est.explanation.saliency is not None:
-            await wait_js(driver, "document.getElementById('attention').naturalWidth === 200", 10)
-            att = await in_thread(driver.find_element, By.ID, "attention")
-            assert (await in_thread(driver.execute_script, CANVAS_STATS, att))["std"] > 10
-        else:  # the training-free estimator has no map: the page says so rather than showing a blank
-            cap = await in_thread(lambda: driver.find_element(By.ID, "attention-caption").text)
-            assert "no saliency map" in cap
-        if est.explanation.modality_weights is not None:
-            assert "%" in await in_thread(lambda: driver.find_element(By.ID, "w-face").text)
-        else:
-            assert "no modality weights" in await in_thread(lambda: driver.find_element(By.ID, "inputs-caption").text)
+        assert est.estimator == "xae" and est.explanation.saliency is not None
+        await wait_js(driver, "document.getElementById('attention').naturalWidth === 200", 10)
+        att = await in_thread(driver.find_element, By.ID, "attention")
+        assert (await in_thread(driver.execute_script, CANVAS_STATS, att))["std"] > 10  # a real attention map
+        assert est.explanation.modality_weights is not None
+        assert "%" in await in_thread(lambda: driver.find_element(By.ID, "w-face").text)  # the face / pose weights
         await wait_js(driver, "+document.getElementById('input-pose').dataset.joints >= 5", 10)  # the speaker's real pose
         face = await in_thread(driver.find_element, By.ID, "input-face")
         assert (await in_thread(driver.execute_script, CANVAS_STATS, face))["std"] > 10  # the speaker's real face crop

@@ -63,11 +63,13 @@ class Sink(Module):
         self.got.append(msg.n)
 
 
-async def test_crashing_module_is_restarted_with_backoff_and_others_keep_their_cadence(make_runtime):
+async def test_crashing_module_is_restarted_with_backoff_and_others_keep_their_cadence(make_runtime, logs):
     Fragile.starts = 0
     async with make_runtime([plugin(Metronome, Fragile)]) as h:
         await h.publish(POKE, Tick(1))
         assert h.status("fragile") == "crashed"
+        crash = next(r for r in logs if r["event"] == "module_crashed")
+        assert (crash["module"], crash["topic"], crash["error"]) == ("fragile", "test.poke", "RuntimeError: bad poke 1")
         await h.advance(0.6)  # first backoff is 0.5 s
         assert h.status("fragile") == "running" and Fragile.starts == 2
         await h.advance(10.0 - 0.6)

@@ -16,15 +16,14 @@ from pathlib import Path
 
 from robot_runtime import config as cfg
 from robot_runtime import plugins as pl
-from robot_runtime.app import effective_plugins
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- diagram:begin -->", "<!-- diagram:end -->"
 
 
 def graph(config_path: Path) -> dict[str, dict[str, list[str]]]:
-    config = cfg.load(config_path, ["runtime.dashboard=\"on\""])
-    ps = pl.load(effective_plugins(config))
+    config = cfg.load(config_path)
+    ps = pl.load(config.runtime.plugins)
     return {n: {"publishes": [t.name for t in c.publishes], "subscribes": [t.name for t in c.subscribes]}
             for n, c in ps.modules.items()}
 
