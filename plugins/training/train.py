@@ -27,6 +27,7 @@ from robot_runtime_plugins.addressee.models import VARIANTS, AddresseeNet, build
 
 from .augment import AugmentConfig, augment
 from .dataset import Dataset
+from .metrics import save_figure
 
 PARTS = ("face", "pose", "fusion", "temporal")
 OPTIMIZERS = ("rmsprop", "adam", "sgd")
@@ -297,12 +298,7 @@ def save_curves(hist: History, path: str | Path, title: str) -> Path:
         a.grid(alpha=0.3)
         a.legend()
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def training_record(ds: Dataset, cfg: TrainConfig, hist: History, data: str | None = None) -> dict[str, Any]:
