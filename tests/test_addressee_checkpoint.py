@@ -15,12 +15,7 @@ from robot_runtime_plugins.addressee.models import build_named
 from robot_runtime_plugins.addressee.online import FacePrep, OnlineEstimator
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("name", ["xae", "iae", "m2m3"])

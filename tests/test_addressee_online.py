@@ -13,13 +13,7 @@ from robot_runtime_plugins.addressee.models import VARIANTS, build_named
 from robot_runtime_plugins.addressee.online import FacePrep, OnlineEstimator, estimate_full
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is fastest, and on a shared machine several threads spin against each other."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 TESTDATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata"

@@ -12,13 +12,7 @@ from robot_runtime_plugins.addressee.explain import (
 from robot_runtime_plugins.addressee.models import build_named
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is fastest, and on a shared machine several threads spin against each other."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def weights(*peaks: tuple[int, float], k: int = 10) -> np.ndarray:

@@ -12,13 +12,7 @@ from robot_runtime_plugins.addressee.models import VARIANTS, Dims, build_model, 
 from robot_runtime_plugins.addressee.plugin import NETWORKS, _models_run
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is fastest, and on a shared machine several threads spin against each other."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_iae_has_677623_trainable_parameters() -> None:
