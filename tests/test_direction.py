@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_runtime import hookimpl
 from robot_runtime import topics as T
+from robot_runtime.testing import plugin
 from robot_runtime_plugins.hearing.direction import (
     SoundDirectionModule,
     azimuth_deg,
@@ -78,17 +78,8 @@ def test_too_little_audio_is_an_error() -> None:
         gcc_phat(np.zeros(10), np.zeros(10), LIMIT)
 
 
-class Only:
-    def __init__(self, *modules: type) -> None:
-        self.modules, self.name = modules, "only_" + "_".join(m.name for m in modules)
-
-    @hookimpl
-    def robot_runtime_modules(self) -> list[type]:
-        return list(self.modules)
-
-
 async def _run(make_runtime, x: np.ndarray, config: dict | None = None):
-    async with make_runtime([Only(VadModule, SoundDirectionModule)], config=config or {}) as h:
+    async with make_runtime([plugin(VadModule, SoundDirectionModule)], config=config or {}) as h:
         for chunk in audio_chunks(x):
             await h.bus.publish(T.AUDIO, chunk)
         await h.settle()

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_runtime import hookimpl
 from robot_runtime import topics as T
+from robot_runtime.testing import plugin
 from robot_runtime_plugins.hearing import stt
 from robot_runtime_plugins.hearing.framing import audio_chunks
 from robot_runtime_plugins.hearing.vad import VadModule
@@ -108,15 +108,6 @@ def test_word_error_rate_on_the_conversation(capsys) -> None:
 
 
 # -- the stt module ---------------------------------------------------------------------------------------------------
-class Only:
-    def __init__(self, *modules: type) -> None:
-        self.modules, self.name = modules, "only_" + "_".join(m.name for m in modules)
-
-    @hookimpl
-    def robot_runtime_modules(self) -> list[type]:
-        return list(self.modules)
-
-
 def one_two_three() -> np.ndarray:
     """The 44.1 kHz recording at 16 kHz, with a second of silence either side."""
     from robot_runtime.hardware.media import load_audio
@@ -129,7 +120,7 @@ def one_two_three() -> np.ndarray:
 @needs_data
 @needs_model
 async def test_stt_module_transcribes_each_utterance_with_its_times(make_runtime) -> None:
-    async with make_runtime([Only(VadModule, stt.SttModule)], config={"vad": {"silence_s": 0.5}}) as h:
+    async with make_runtime([plugin(VadModule, stt.SttModule)], config={"vad": {"silence_s": 0.5}}) as h:
         assert h.status("stt") != "failed"
         for chunk in audio_chunks(one_two_three(), start=50.0):
             await h.bus.publish(T.AUDIO, chunk)
@@ -148,7 +139,7 @@ async def test_stt_module_transcribes_each_utterance_with_its_times(make_runtime
 @needs_model
 async def test_stt_module_ignores_utterances_overlapping_the_robots_speech(make_runtime) -> None:
     x = one_two_three()  # "one two three" from 1.06 s to 3.64 s, and again from 6.06 s to 8.64 s
-    async with make_runtime([Only(stt.SttModule)]) as h:
+    async with make_runtime([plugin(stt.SttModule)]) as h:
         for chunk in audio_chunks(np.concatenate([x, x])):
             await h.clock.run_until(chunk.start)
             if chunk.start == 3.0:
@@ -165,7 +156,7 @@ async def test_stt_module_ignores_utterances_overlapping_the_robots_speech(make_
 
 
 async def test_stt_module_without_a_model_stays_off_and_says_how_to_install(make_runtime, tmp_path, logs) -> None:
-    async with make_runtime([Only(stt.SttModule)], config={"stt": {"model": str(tmp_path / "nothing")}}) as h:
+    async with make_runtime([plugin(stt.SttModule)], config={"stt": {"model": str(tmp_path / "nothing")}}) as h:
         assert h.status("stt") == "failed"
     lines = [r for r in logs if r["event"] == "module_unavailable"]
     assert len(lines) == 1 and lines[0]["module"] == "stt"

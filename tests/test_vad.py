@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_runtime import hookimpl
 from robot_runtime import topics as T
+from robot_runtime.testing import plugin
 from robot_runtime_plugins.hearing.framing import Framer, FramingError, audio_chunks, iter_frames
 from robot_runtime_plugins.hearing.segmenter import Segmenter, SegmenterSettings, Started, segment, vad_flags
 from robot_runtime_plugins.hearing.vad import VadModule
@@ -173,22 +173,10 @@ def test_settings_are_checked() -> None:
 
 
 # -- the vad module on the bus -----------------------------------------------------------------------------------------
-class Only:
-    """A plugin object offering just the given modules."""
-
-    def __init__(self, *modules: type) -> None:
-        self.modules = modules
-        self.name = "only_" + "_".join(m.name for m in modules)
-
-    @hookimpl
-    def robot_runtime_modules(self) -> list[type]:
-        return list(self.modules)
-
-
 @needs_data
 async def test_vad_module_publishes_flags_and_utterances_on_the_source_timeline(make_runtime) -> None:
     x = pyannote()[: 12 * 16000]
-    async with make_runtime([Only(VadModule)], config={"vad": {"silence_s": 0.3}}) as h:
+    async with make_runtime([plugin(VadModule)], config={"vad": {"silence_s": 0.3}}) as h:
         for chunk in audio_chunks(x, start=100.0):  # the source timeline starts at 100 s
             await h.bus.publish(T.AUDIO, chunk)
         await h.settle()
@@ -208,7 +196,7 @@ async def test_vad_module_publishes_flags_and_utterances_on_the_source_timeline(
 @needs_data
 async def test_vad_module_ignores_the_robots_own_voice(make_runtime) -> None:
     x = pyannote()[: 12 * 16000]
-    async with make_runtime([Only(VadModule)], config={"vad": {"silence_s": 0.3}}) as h:
+    async with make_runtime([plugin(VadModule)], config={"vad": {"silence_s": 0.3}}) as h:
         for chunk in audio_chunks(x):
             await h.clock.run_until(chunk.start)  # live: chunks arrive as time passes
             if chunk.start == 6.0:
