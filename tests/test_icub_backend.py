@@ -282,3 +282,34 @@ def test_yarp_ports_command_lists_found_and_missing_ports(capsys: pytest.Capture
     finally:
         loop.call_soon_threadsafe(loop.stop)
         thread.join(5)
+
+
+async def test_a_bad_payload_is_skipped_counted_and_logged_once(logs) -> None:
+    from types import SimpleNamespace
+
+    import structlog
+
+    from robot_runtime_plugins.icub.devices import decoded
+
+    class Port:
+        source, log = "/icub/cam/left", structlog.get_logger("icub")
+
+        def __init__(self) -> None:
+            self.items = [SimpleNamespace(time=1.0, payload=b"bad"), SimpleNamespace(time=2.0, payload=b"bad"),
+                          SimpleNamespace(time=3.0, payload=b"ok")]
+
+        async def next(self):  # noqa: ANN201
+            if not self.items:
+                raise EOFError
+            return self.items.pop(0)
+
+    def decode(payload: bytes) -> str:
+        if payload == b"bad":
+            raise ValueError("not an image")
+        return payload.decode()
+
+    owner = SimpleNamespace(decode_errors=0)
+    got = [x async for x in decoded(Port(), decode, "yarp_bad_image", owner)]
+    assert got == [(3.0, "ok")]
+    assert owner.decode_errors == 2
+    assert [r["event"] for r in logs].count("yarp_bad_image") == 1

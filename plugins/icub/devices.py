@@ -23,6 +23,24 @@ RATE = 16000
 BLOCK = 320  # 20 ms at 16 kHz
 
 
+async def decoded(port: InputPort, decode: Any, event: str, owner: Any) -> AsyncIterator[tuple[float, Any]]:
+    """(arrival time, value) for each message on ``port`` that decodes. A bad one is skipped, counted on
+    ``owner.decode_errors`` and logged the first time only, so a broken stream cannot flood the log."""
+    while True:
+        try:
+            msg = await port.next()
+        except EOFError:
+            return
+        try:
+            value = decode(msg.payload)
+        except ValueError as e:
+            owner.decode_errors += 1
+            if owner.decode_errors == 1:
+                port.log.warning(event, port=port.source, error=str(e))
+            continue
+        yield msg.time, value
+
+
 class ICubCamera(Camera):
     """Newest frame first: frames that arrive while the consumer is busy are dropped, never queued."""
 
@@ -31,19 +49,9 @@ class ICubCamera(Camera):
         self.decode_errors = 0
 
     async def images(self) -> AsyncIterator[CameraImage]:
-        while True:
-            try:
-                msg = await self.port.next()
-            except EOFError:
-                return
-            try:
-                image = decode_image(msg.payload)  # only the frames actually used are decoded
-            except ValueError as e:
-                self.decode_errors += 1
-                if self.decode_errors == 1:
-                    self.port.log.warning("yarp_bad_image", port=self.port.source, error=str(e))
-                continue
-            yield CameraImage(msg.time - self.t0, image)
+        # only the frames actually used are decoded: the port keeps the newest message, undecoded
+        async for t, image in decoded(self.port, decode_image, "yarp_bad_image", self):
+            yield CameraImage(t - self.t0, image)
 
     @property
     def dropped(self) -> int:
@@ -88,20 +96,9 @@ class ICubMicrophone(Microphone):
         return np.clip(np.round(out), -32768, 32767).astype(np.int16)
 
     async def blocks(self) -> AsyncIterator[AudioBlock]:
-        while True:
-            try:
-                msg = await self.port.next()
-            except EOFError:
-                return
-            try:
-                sound = decode_sound(msg.payload)
-            except ValueError as e:
-                self.decode_errors += 1
-                if self.decode_errors == 1:
-                    self.port.log.warning("yarp_bad_sound", port=self.port.source, error=str(e))
-                continue
+        async for t, sound in decoded(self.port, decode_sound, "yarp_bad_sound", self):
             if self._start is None:
-                self._start = msg.time - self.t0
+                self._start = t - self.t0
             self._pending = np.concatenate([self._pending, self._to_16k(sound.samples, sound.rate)])
             while len(self._pending) >= BLOCK:
                 block, self._pending = self._pending[:BLOCK], self._pending[BLOCK:]
