@@ -249,10 +249,6 @@ class Bus:
         return lambda: self._taps.remove(fn) if fn in self._taps else None
 
     # -- introspection ------------------------------------------------------------------------------------------
-    def idle(self) -> bool:
-        """No message queued or being handled anywhere."""
-        return all(not s.queue and not s.busy for subs in self._subs.values() for s in subs)
-
     def pending_reliable(self) -> int:
         return sum(len(s.queue) + s.busy for subs in self._subs.values() for s in subs if s.policy.kind == "reliable")
 

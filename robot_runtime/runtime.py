@@ -239,16 +239,3 @@ class Runtime:
             for sig in installed:
                 loop.remove_signal_handler(sig)
         return self.exit_code
-
-    def graph(self) -> dict[str, dict[str, list[str]]]:
-        """Modules and the topics they publish and subscribe: the architecture view and ``tools/diagram.py``."""
-        return {
-            n: {"publishes": [t.name for t in r.cls.publishes], "subscribes": [t.name for t in r.cls.subscribes]}
-            for n, r in self.runners.items()
-        }
-
-    def module_report(self) -> dict[str, dict[str, Any]]:
-        return {
-            n: {"status": r.status, "restarts": r.restarts, "error": r.last_error, "plugin": self.plugins.owners.get(n)}
-            for n, r in self.runners.items()
-        }
