@@ -16,6 +16,11 @@ from typing import Protocol, TypeVar
 
 T = TypeVar("T")
 
+Gate = Callable[[float | None], Awaitable[float | None]]
+"""Asked by :meth:`FakeClock.auto`'s driver before each jump, with the local next due time (None: no timers).
+Returns the time to move to (at most that due time; it may be earlier), or None to settle and ask again. The
+lockstep clock of a split deployment is such a gate: time moves only when every process is idle."""
+
 
 class Clock(Protocol):
     """What every clock offers. Times are seconds as floats, on the clock's own timeline."""
@@ -120,6 +125,7 @@ class FakeClock(_ClockBase):
         self._changed: asyncio.Event | None = None
         self._driver: asyncio.Task[None] | None = None
         self._settling: set[asyncio.Task[object] | None] = set()
+        self.gate: Gate | None = None
 
     def now(self) -> float:
         return self._now
@@ -167,6 +173,13 @@ class FakeClock(_ClockBase):
         t, _, fut = heapq.heappop(self._timers)
         self._now = max(self._now, t)
         fut.set_result(None)
+
+    def _move_to(self, t: float) -> None:
+        """Set the time to ``t`` and wake the next timer if it is due by then (ties wake one per settle)."""
+        due = self.next_due()
+        if due is not None and due <= t:
+            self._fire_next()
+        self._now = max(self._now, t)
 
     async def settle(self) -> None:
         """Let every runnable task run until the loop has nothing left to do at the current time.
@@ -228,7 +241,13 @@ class FakeClock(_ClockBase):
     async def _drive(self) -> None:
         while True:
             await self.settle()
-            if self.next_due() is None:
+            due = self.next_due()
+            if self.gate is not None:
+                t = await self.gate(due)
+                if t is not None:
+                    self._move_to(t if due is None else min(t, due))
+                continue
+            if due is None:
                 await self._wait_change()
                 continue
             self._fire_next()

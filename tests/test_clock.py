@@ -129,3 +129,40 @@ async def test_two_tasks_can_settle_and_advance_at_once():
         await asyncio.wait_for(clock.settle(), timeout=2.0)
     task.cancel()
     assert ticks >= 1
+
+
+async def test_a_gate_decides_when_and_where_the_fake_clock_moves():
+    """The lockstep hook: the driver asks the gate before each jump; None means ask again, a time may be earlier
+    than the local timer (another process's timer), never later."""
+    clock = FakeClock()
+    asked: list[float | None] = []
+    answers = iter([None, 0.5, 2.0, 7.0])
+    out_of_answers = asyncio.Event()
+
+    async def gate(due):
+        asked.append(due)
+        try:
+            return next(answers)
+        except StopIteration:
+            out_of_answers.set()
+            await asyncio.Event().wait()  # the gate blocks: time stands still
+
+    clock.gate = gate
+    woke = []
+
+    async def sleeper():
+        await clock.sleep_until(2.0)
+        woke.append(clock.now())
+        await clock.sleep_until(5.0)
+        woke.append(clock.now())
+
+    task = asyncio.ensure_future(sleeper())
+    driver = clock.auto()
+    await asyncio.wait_for(out_of_answers.wait(), 5)  # wall-clock bound only; the test never waits on it
+    driver.cancel()
+    task.cancel()
+    # asked at 2.0 (None: again), 2.0 (-> 0.5, nothing fires), 2.0 (-> 2.0 fires), 5.0 (-> 7.0 clamped to 5.0),
+    # then None (no timers left)
+    assert asked == [2.0, 2.0, 2.0, 5.0, None]
+    assert woke == [2.0, 5.0]
+    assert clock.now() == 5.0
