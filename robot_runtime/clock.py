@@ -11,7 +11,9 @@ import asyncio
 import contextlib
 import heapq
 import itertools
-from collections.abc import AsyncIterator, Awaitable, Callable
+import threading
+from collections import deque
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from typing import Protocol, TypeVar
 
 T = TypeVar("T")
@@ -204,7 +206,7 @@ class FakeClock(_ClockBase):
         ready = getattr(loop, "_ready", None)  # CPython's run queue
         if ready is None:  # another loop implementation: a few yields is the best we can do
             return False
-        for handle in ready:
+        for handle in list(ready):  # one C call under the GIL: other threads append to it (call_soon_threadsafe)
             owner = getattr(getattr(handle, "_callback", None), "__self__", None)
             if owner not in self._settling:
                 return True
@@ -265,3 +267,73 @@ async def wait_for(clock: Clock, aw: Awaitable[T], timeout: float) -> T:
         raise TimeoutError(f"timed out after {timeout} s")
     finally:
         timer.cancel()
+
+
+async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, name: str = "iterate") -> AsyncIterator[T]:
+    """Items of a blocking iterator (a decoder), produced ahead on a thread of its own, at most ``depth`` ahead.
+
+    The thread works while the loop publishes, so decoding and the pipeline overlap; the clock is held only while
+    the consumer actually waits for an item, so a fake clock gives the same items at the same times however fast
+    the thread is. An exception in the iterator is raised here, in order. Closing it early (``aclose()``, or
+    ``contextlib.aclosing`` around a loop that may break) stops the thread at its next item and waits until the
+    thread has closed the iterator, so what the iterator reads (a file, a container) is closed by the thread that
+    uses it and is no longer in use when ``aclose()`` returns.
+    """
+    loop = asyncio.get_running_loop()
+    buf: deque[tuple[int, object]] = deque()  # (kind, value): 0 item, 1 end, 2 error; deque ops are thread-safe
+    room = threading.Semaphore(depth)
+    stop = threading.Event()
+    finished = loop.create_future()
+    waiter: asyncio.Future[None] | None = None
+
+    def wake() -> None:
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+    def done() -> None:
+        wake()
+        if not finished.done():
+            finished.set_result(None)
+
+    def produce() -> None:
+        entry: tuple[int, object] = (1, None)
+        try:
+            for x in items:
+                room.acquire()
+                if stop.is_set():
+                    break
+                buf.append((0, x))
+                loop.call_soon_threadsafe(wake)
+        except BaseException as e:  # handed to the consumer, raised there
+            entry = (2, e)
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
+            buf.append(entry)
+            with contextlib.suppress(RuntimeError):  # the loop is gone: nobody is waiting
+                loop.call_soon_threadsafe(done)
+
+    threading.Thread(target=produce, name=f"{name}-prefetch", daemon=True).start()
+    try:
+        while True:
+            if not buf:
+                async with clock.hold():
+                    while not buf:
+                        waiter = loop.create_future()
+                        try:
+                            await waiter
+                        finally:
+                            waiter = None
+            kind, value = buf.popleft()
+            if kind == 1:
+                return
+            if kind == 2:
+                raise value  # type: ignore[misc]
+            room.release()
+            yield value  # type: ignore[misc]
+    finally:
+        stop.set()
+        room.release()  # a producer waiting for room sees `stop` and ends
+        async with clock.hold():
+            await finished

@@ -166,3 +166,66 @@ async def test_a_gate_decides_when_and_where_the_fake_clock_moves():
     assert asked == [2.0, 2.0, 2.0, 5.0, None]
     assert woke == [2.0, 5.0]
     assert clock.now() == 5.0
+
+
+async def test_iterate_blocking_prefetches_in_order_and_holds_the_clock_only_while_waiting():
+    """A slow blocking producer on its own thread: items arrive in order, an error arrives where it happened, and
+    the fake clock does not move while the consumer waits (so the result never depends on the thread's speed)."""
+    import threading
+
+    from robot_runtime.clock import iterate_blocking
+
+    clock = FakeClock()
+    gate = threading.Event()
+    threads: set[str] = set()
+
+    def items():
+        threads.add(threading.current_thread().name)
+        yield 1
+        gate.wait(5)  # wall-clock bound only: released below, once the consumer waits with time held
+        yield 2
+        raise ValueError("broken at 3")
+
+    seen, times = [], []
+    driver = clock.auto()
+    heartbeat = asyncio.ensure_future(clock.sleep(1.0))  # a timer the driver would jump to if the clock were not held
+
+    async def consume():
+        async for x in iterate_blocking(clock, items(), depth=1, name="t"):
+            seen.append(x)
+            times.append(clock.now())
+            if x == 1:
+                asyncio.get_running_loop().call_later(0.05, gate.set)  # wall-clock: the producer stalls 50 ms
+
+    with pytest.raises(ValueError, match="broken at 3"):
+        await consume()
+    driver.cancel()
+    heartbeat.cancel()
+    assert seen == [1, 2] and times == [0.0, 0.0]
+    assert threads == {"t-prefetch"}
+
+
+async def test_iterate_blocking_closes_the_iterator_on_its_thread_when_left_early():
+    import threading
+
+    from robot_runtime.clock import iterate_blocking
+
+    closed_on: list[str] = []
+
+    def items():
+        try:
+            for i in range(1000):
+                yield i
+        finally:
+            closed_on.append(threading.current_thread().name)
+
+    import contextlib
+
+    got = []
+    async with contextlib.aclosing(iterate_blocking(FakeClock(), items(), depth=4, name="early")) as it:
+        async for x in it:
+            got.append(x)
+            if x == 2:
+                break
+    assert got == [0, 1, 2]
+    assert closed_on == ["early-prefetch"]  # already closed when the loop is left, and by the producer thread

@@ -9,7 +9,6 @@ run gives the same messages in the same order.
 from __future__ import annotations
 
 import asyncio
-import itertools
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from ..clock import iterate_blocking
 from ..config import setting
 from ..module import ModuleError
 from .interfaces import AudioBlock, Backend, Camera, CameraImage, Devices, Microphone
 from .media import RATE, AudioStream, MediaError, VideoReader, has_audio
 
 BLOCK = 320  # 20 ms at 16 kHz
-BATCH = 8  # frames decoded per worker-thread hop: fewer hops, same order
+AHEAD = 8  # frames decoded ahead of the pipeline (8 VGA frames: 7 MB)
 
 
 def audio_blocks(samples: np.ndarray, start: float = 0.0, offset: int = 0, rate: int = RATE,
@@ -42,36 +42,25 @@ def audio_blocks(samples: np.ndarray, start: float = 0.0, offset: int = 0, rate:
 
 
 class FileCamera(Camera):
-    """Frames of a video file, decoded on a worker thread a batch at a time; the clock holds still meanwhile.
-
-    Decoding ahead on a thread of its own measured slower here: the decoder and the event loop fight over the GIL.
-    """
+    """Frames of a video file, decoded ahead on a thread while the pipeline works (see ``iterate_blocking``)."""
 
     def __init__(self, reader: VideoReader, clock: Any, times: list[float] | None = None) -> None:
         self.reader, self.clock = reader, clock
         self.times = times  # replace the file's frame times (replay keeps the recorded ones exactly)
 
     async def images(self) -> AsyncIterator[CameraImage]:
-        it = iter(self.reader)
-
-        def take() -> list[tuple[float, np.ndarray]]:
-            return list(itertools.islice(it, BATCH))
-
-        i = 0
+        frames = iterate_blocking(self.clock, iter(self.reader), AHEAD, name="video")
         try:
-            while batch := await self.clock.run_blocking(take):
-                for t, image in batch:
-                    if self.times is not None:
-                        if i >= len(self.times):
-                            return
-                        t = self.times[i]
-                    yield CameraImage(t, image)
-                    i += 1
+            i = 0
+            async for t, image in frames:
+                if self.times is not None:
+                    if i >= len(self.times):
+                        return
+                    t = self.times[i]
+                yield CameraImage(t, image)
+                i += 1
         finally:
-            try:
-                it.close()  # closes the container now, not at garbage collection
-            except ValueError:  # still running on the worker thread (we were cancelled): it ends with the thread
-                pass
+            await frames.aclose()  # stops the decoder thread now, not at garbage collection
 
 
 class FileMicrophone(Microphone):
@@ -102,31 +91,19 @@ class FileConfig:
 
 
 class StreamMicrophone(Microphone):
-    """A file's audio, decoded half a second at a time on a worker thread and cut into 20 ms blocks."""
+    """A file's audio, decoded ahead on a thread (half a second a chunk) and cut into 20 ms blocks."""
 
     def __init__(self, stream: AudioStream, clock: Any, mono: bool = False) -> None:
         self.stream, self.clock, self.mono = stream, clock, mono
         self.channels = 1 if mono else stream.channels
 
     async def blocks(self) -> AsyncIterator[AudioBlock]:
-        chunks = self.stream.chunks()
-        want = RATE // 2
-
-        def take() -> list[np.ndarray]:
-            out, n = [], 0
-            for c in chunks:
-                if len(c):
-                    out.append(c)
-                    n += len(c)
-                if n >= want:
-                    break
-            return out
-
+        chunks = iterate_blocking(self.clock, self.stream.chunks(), 4, name="audio")
         buf = np.zeros((0, self.stream.channels), np.int16)
         sent = 0
         try:
-            while got := await self.clock.run_blocking(take):
-                buf = np.concatenate([buf, *got])
+            async for c in chunks:
+                buf = np.concatenate([buf, c]) if len(buf) else c
                 full = len(buf) // BLOCK * BLOCK
                 if full:
                     for b in audio_blocks(self._mix(buf[:full]), self.stream.start, sent):
@@ -137,10 +114,7 @@ class StreamMicrophone(Microphone):
                 for b in audio_blocks(self._mix(buf), self.stream.start, sent):
                     yield b
         finally:
-            try:
-                chunks.close()
-            except ValueError:  # still running on the worker thread (we were cancelled)
-                pass
+            await chunks.aclose()
 
     def _mix(self, x: np.ndarray) -> np.ndarray:
         if self.mono and x.shape[1] > 1:

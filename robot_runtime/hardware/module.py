@@ -150,6 +150,9 @@ class HardwareModule(Module):
         except MediaError as e:  # a file that breaks halfway (truncated): say so in one line and stop
             reason = f"error: {e}"
             self.ctx.fail_run(str(e))
+        finally:
+            for s in streams:  # now, not at garbage collection: their decoders stop before the devices close
+                await s.aclose()  # type: ignore[attr-defined]
         # the runtime sees source.ended, lets pending decisions complete, then stops
         await self.ctx.publish(SOURCE_ENDED, SourceEnded(reason=reason))
         self.ctx.log.info("source_ended", source=self.source, reason=reason, frames=self.frames,
