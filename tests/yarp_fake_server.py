@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -254,6 +255,7 @@ class FakeInput(FakePort):
         self.reply = reply
         self.raw: list[bytearray] = []  # one per connection, everything received, header included
         self.lines: list[str] = []  # the data lines, in arrival order
+        self.times: list[float] = []  # when each line arrived (event loop time)
         self.got = asyncio.Event()
 
     async def talk(self, sender: str, raw: bytes, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -272,6 +274,7 @@ class FakeInput(FakePort):
                 log += data
                 text = data.decode().rstrip("\n")
                 self.lines.append(text)
+                self.times.append(asyncio.get_running_loop().time())
                 self.got.set()
                 if word == "d" and self.reply is not None:
                     writer.write(self.reply(text).encode() + b"\n")
@@ -286,3 +289,141 @@ class FakeInput(FakePort):
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(until(), timeout)
         return list(self.lines)
+
+
+class ScenePlayer:
+    """A recorded scene played through a robot's camera and microphone ports in real time, as the robot would stream
+    its surroundings: each frame at its presentation time (one already overtaken by the next is skipped, as a live
+    camera does), the sound in packets of ``packet_s`` sent as each is complete (never skipped, late ones catch up).
+    After the scene the camera keeps showing its last frame and the microphone the room's sound, until :meth:`stop`.
+
+    ``waits`` are scene times (in silences) where the people wait for the robot: there the scene holds, still
+    streaming its current view and the room's sound, until ``ready(i)`` (i: the index of the wait) is true or
+    ``max_wait_s`` passed. A wait lasts a whole number of sound packets, so every later sound sample is ``waited[i]`` seconds late
+    on the receiver's sample-count timeline, exactly.
+
+    Frames and sound are decoded with :mod:`robot_runtime.hardware.media`; what goes over the wire is packed here by
+    :func:`image_blocks` and :func:`sound_blocks`.
+    """
+
+    def __init__(self, camera: FakeOutput, microphone: FakeOutput, video: str, audio: str, *, packet_s: float = 0.05,
+                 waits: tuple[float, ...] = (), ready: Callable[[int], bool] = lambda i: True,
+                 max_wait_s: float = 60.0) -> None:
+        self.camera, self.microphone, self.video, self.audio, self.packet_s = camera, microphone, video, audio, packet_s
+        self.waits, self.ready, self.max_wait_s = tuple(sorted(waits)), ready, max_wait_s
+        self.waited: list[float] = []  # seconds each wait lasted, so far
+        self.t0 = 0.0  # event loop time of the scene's time 0
+        self.frames_sent = 0
+        self.frames_skipped = 0
+        self.packets_sent = 0
+        self.audio_late_s = 0.0  # the most a sound packet went out after it was complete
+        self.duration = 0.0
+        self.played = asyncio.Event()  # the whole scene went out (holding since)
+        self._tasks: list[asyncio.Task[None]] = []
+        self._stopping = False
+        self._done = 0
+
+    def delay_at(self, t: float) -> float:
+        """How much later than in the recording scene time ``t`` is played (the waits before it)."""
+        return sum(w for g, w in zip(self.waits, self.waited, strict=False) if g <= t)
+
+    async def start(self) -> float:
+        from robot_runtime.hardware.media import VideoReader, read_audio
+
+        sound = read_audio(self.audio)
+        self._sound, self._rate = sound.samples, sound.rate
+        self.duration = len(sound.samples) / sound.rate
+        reader = VideoReader(self.video, threads=False)  # the cores are the runtime's
+        loop = asyncio.get_running_loop()
+        self.t0 = loop.time() + 0.2  # time to decode the first frame before it is due
+        self._tasks = [loop.create_task(self._play_video(reader)), loop.create_task(self._play_audio())]
+        return self.t0
+
+    async def stop(self) -> None:
+        self._stopping = True
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await t
+
+    def _finished_one(self) -> None:
+        self._done += 1
+        if self._done == 2:
+            self.played.set()
+
+    async def _until(self, t: float) -> None:
+        """Sleep until loop time t0 + t."""
+        delay = self.t0 + t - asyncio.get_running_loop().time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+    async def _play_video(self, reader: object) -> None:
+        loop = asyncio.get_running_loop()
+        frames = iter(reader)  # type: ignore[call-overload]
+        nxt = await asyncio.to_thread(next, frames, None)
+        last, period, shown = None, 0.08, 0.0  # shown: when the last frame went out, on the played timeline
+        while nxt is not None:
+            (t, rgb), nxt = nxt, await asyncio.to_thread(next, frames, None)
+            if nxt is not None:
+                period = nxt[0] - t
+            while last is not None and len(self.waited) < sum(g <= t for g in self.waits):
+                shown += period  # a wait before this frame is under way: keep showing the current view
+                await self._until(shown)
+                await self.camera.write(image_blocks(last))
+            due = t + self.delay_at(t)
+            await self._until(due)
+            if nxt is not None and loop.time() > self.t0 + nxt[0] + self.delay_at(nxt[0]):
+                self.frames_skipped += 1  # the next frame is due already: this one is stale
+                continue
+            await self.camera.write(image_blocks(rgb))
+            self.frames_sent += 1
+            last, shown = rgb, due
+        self._finished_one()
+        while not self._stopping and last is not None:  # a live camera goes on: the scene's last view
+            shown += period
+            await self._until(shown)
+            await self.camera.write(image_blocks(last))
+
+    def _room_tone(self, at: int, n: int) -> Iterator[np.ndarray]:
+        """Packets looping the second of sound before sample ``at``: a wait (or the time after the scene) sounds like
+        the room, not like digital silence, whose end would be a jump in level a voice detector takes for speech."""
+        length = max(n, min(at, self._rate) // n * n)
+        room = self._sound[at - length:at] if at >= length else np.zeros((n, self._sound.shape[1]), np.int16)
+        while True:
+            for i in range(0, len(room), n):
+                yield room[i:i + n]
+
+    async def _play_audio(self) -> None:
+        loop = asyncio.get_running_loop()
+        n = max(1, int(round(self._rate * self.packet_s)))
+        samples, done, extra = self._sound, 0, 0  # scene samples sent, samples inserted by waits
+        # each wait starts at the first packet boundary at or after its scene time
+        starts = [int(math.ceil(g * self._rate / n)) * n for g in self.waits]
+        after: Iterator[np.ndarray] | None = None
+        while not self._stopping:  # after the scene: the room, as a live microphone goes on
+            i = len(self.waited)
+            if i < len(starts) and done >= starts[i]:
+                began, held, room = loop.time(), 0, self._room_tone(done, n)
+                while not self.ready(i) and loop.time() - began < self.max_wait_s and not self._stopping:
+                    await self._send(next(room), (done + extra + held + n) / self._rate)
+                    held += n
+                extra += held
+                self.waited.append(held / self._rate)
+                continue
+            if done < len(samples):
+                chunk = samples[done:done + n]
+            else:
+                after = after or self._room_tone(len(samples), n)
+                chunk = next(after)
+            await self._send(chunk, (done + extra + len(chunk)) / self._rate)
+            if done < len(samples) <= done + len(chunk):
+                self._finished_one()
+            done += len(chunk)
+
+    async def _send(self, chunk: np.ndarray, due: float) -> None:
+        """One sound packet, once its last sample is recorded (``due`` on the played timeline)."""
+        await self._until(due)
+        self.audio_late_s = max(self.audio_late_s, asyncio.get_running_loop().time() - (self.t0 + due))
+        await self.microphone.write(sound_blocks(chunk, self._rate))
+        self.packets_sent += 1
