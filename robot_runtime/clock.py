@@ -196,7 +196,7 @@ class FakeClock(_ClockBase):
             while True:
                 await asyncio.sleep(0)
                 if self._holds:
-                    await self._wait_change(0.001)
+                    await self._wait_change()  # released holds poke
                 elif not self._others_ready(loop):
                     return
         finally:
@@ -272,19 +272,25 @@ async def wait_for(clock: Clock, aw: Awaitable[T], timeout: float) -> T:
 async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, name: str = "iterate") -> AsyncIterator[T]:
     """Items of a blocking iterator (a decoder), produced ahead on a thread of its own, at most ``depth`` ahead.
 
-    The thread works while the loop publishes, so decoding and the pipeline overlap; the clock is held only while
-    the consumer actually waits for an item, so a fake clock gives the same items at the same times however fast
-    the thread is. An exception in the iterator is raised here, in order. Closing it early (``aclose()``, or
-    ``contextlib.aclosing`` around a loop that may break) stops the thread at its next item and waits until the
+    The thread works while the loop publishes, so decoding and the pipeline overlap. When the consumer runs dry it
+    waits for half of ``depth`` (or the end), so a decoder slower than the pipeline costs one wake-up per batch, not
+    per item. The clock is held only during that wait, so a fake clock gives the same items at the same times
+    however fast the thread is. An exception in the iterator is raised here, in order. Closing early (``aclose()``,
+    or ``contextlib.aclosing`` around a loop that may break) stops the thread at its next item and waits until the
     thread has closed the iterator, so what the iterator reads (a file, a container) is closed by the thread that
-    uses it and is no longer in use when ``aclose()`` returns.
+    uses it and no longer in use when ``aclose()`` returns.
     """
     loop = asyncio.get_running_loop()
     buf: deque[tuple[int, object]] = deque()  # (kind, value): 0 item, 1 end, 2 error; deque ops are thread-safe
+    batch = max(1, depth // 2)
     room = threading.Semaphore(depth)
     stop = threading.Event()
     finished = loop.create_future()
     waiter: asyncio.Future[None] | None = None
+    ended = False
+
+    def enough() -> bool:
+        return ended or len(buf) >= batch
 
     def wake() -> None:
         if waiter is not None and not waiter.done():
@@ -296,6 +302,7 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
             finished.set_result(None)
 
     def produce() -> None:
+        nonlocal ended
         entry: tuple[int, object] = (1, None)
         try:
             for x in items:
@@ -303,7 +310,8 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
                 if stop.is_set():
                     break
                 buf.append((0, x))
-                loop.call_soon_threadsafe(wake)
+                if waiter is not None and len(buf) >= batch:  # the consumer re-checks after setting `waiter`
+                    loop.call_soon_threadsafe(wake)
         except BaseException as e:  # handed to the consumer, raised there
             entry = (2, e)
         finally:
@@ -311,6 +319,7 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
             if close is not None:
                 close()
             buf.append(entry)
+            ended = True
             with contextlib.suppress(RuntimeError):  # the loop is gone: nobody is waiting
                 loop.call_soon_threadsafe(done)
 
@@ -319,10 +328,11 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
         while True:
             if not buf:
                 async with clock.hold():
-                    while not buf:
+                    while not enough():
                         waiter = loop.create_future()
                         try:
-                            await waiter
+                            if not enough():  # no wake-up lost between the check above and setting `waiter`
+                                await waiter
                         finally:
                             waiter = None
             kind, value = buf.popleft()
