@@ -15,8 +15,9 @@ ViT: its last-block CLS attention, kept from that frame's own forward pass. CNN:
 for the estimated class, replayed from the cached GRU state just before that frame.
 
 Speed (``tools/bench/bench_xae.py``): a ViT frame goes through :class:`~.models.FrameViT` (the face model's
-arithmetic in fewer ops: the network is so small that op count, not FLOPs, sets much of the cost) and the small
-layers run on numpy vectors; the module path (``model.embed`` and the temporal modules) remains for the CNN face,
+arithmetic with the LayerNorms, the attention scale and the normalisation folded into the weights and the softmax
+in two GEMMs and one exponential; what is left is mostly the exponentials and small GEMMs themselves) and the
+small layers run on numpy vectors; the module path (``model.embed`` and the temporal modules) remains for the CNN face,
 for a model in training mode, and as the reference the tests compare the fast path with.
 """
 

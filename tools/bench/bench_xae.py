@@ -7,9 +7,13 @@ against recomputing the whole utterance through the network at 10, 50 and 150 fr
 (its new frame plus the readout) against running the 150 frames through ``model.forward``, both measured here.
 ``module_path_frame_ms_p50`` is the same estimator without its ViT kernel (``model.embed`` through timm's blocks,
 the previous implementation), fed the same frames alternately with the fast one so both see the same machine load;
-``speedup`` is their ratio. The ``*_cpu_*`` figures are this thread's CPU time (``time.thread_time``): on a shared,
-loaded machine the wall-clock figures include time the thread waited for a core. The weights are random (timings do
-not depend on them). The last line is a JSON object.
+``speedup`` is their ratio. ``vit_ops_floor_ms`` (ViT networks) is what the kernel's heavy operations alone cost on
+this core: one frame's five full blocks, their GEMMs, exponentials, GELUs and LayerNorms as bare torch calls on
+ready inputs (no patch embedding, no CLS-only last block, no glue). Where it is above 3 ms, trimming the rest of the
+kernel cannot bring ``frame_ms_p50`` under the 3 ms target: that takes faster operations. The ``*_cpu_*`` figures
+are this thread's CPU time (``time.thread_time``): on a shared, loaded machine the wall-clock figures include time
+the thread waited for a core. The weights are random (timings do not depend on them). The last line is a JSON
+object.
 """
 
 from __future__ import annotations
@@ -21,9 +25,10 @@ import time
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from robot_runtime_plugins.addressee.explain import sentence, verbal_cue
-from robot_runtime_plugins.addressee.models import build_named, count_parameters
+from robot_runtime_plugins.addressee.models import FrameViT, build_named, count_parameters
 from robot_runtime_plugins.addressee.online import OnlineEstimator, estimate_full
 
 
@@ -42,6 +47,26 @@ def matmul_gflops() -> float:
     for _ in range(3):
         a @ b
     return 2 * 512**3 / (min(ms(lambda: a @ b, 20)) / 1e3) / 1e9
+
+
+def vit_ops_floor(kernel: FrameViT, reps: int) -> list[float]:
+    """One frame's full ViT blocks as bare torch operations, shapes as in :class:`FrameViT`."""
+    H, hd, N, D = kernel.heads, kernel.head_dim, kernel.tokens, kernel.dim
+    x, s, av = torch.randn(N, D), torch.empty(H, N, N), torch.empty(H, hd + 1, N)
+    o = torch.randn(N, D + 1)
+    blocks = kernel.blocks[:-1]
+
+    def frame() -> None:
+        for b in blocks:
+            qkv = torch.addmm(b.qkv_b, b.qkv_w, torch.native_layer_norm(x, (D,), None, None, b.eps1)[0].t())
+            torch.bmm(qkv[D : 2 * D].view(H, hd, N).transpose(1, 2), qkv[:D].view(H, hd, N), out=s).exp2_()
+            torch.bmm(qkv[2 * D :].view(H, hd + 1, N), s, out=av)
+            y = torch.addmm(x, o, b.proj_wt)
+            h = F.gelu(torch.addmm(b.fc1_b, torch.native_layer_norm(y, (D,), None, None, b.eps2)[0], b.fc1_wt))
+            torch.addmm(y, h, b.fc2_wt)
+
+    frame()
+    return ms(frame, reps)
 
 
 def main() -> int:
@@ -87,27 +112,35 @@ def main() -> int:
     for n in (10, 50, a.frames):
         recompute[n] = float(np.median(ms(lambda n=n: estimate_full(model, crops[:n], poses[:n]), a.reps)))
 
+    floor50 = None if online._kernel is None else float(np.median(vit_ops_floor(online._kernel, 20 * a.reps)))
+
     f50, fin50 = float(np.median(frame_ms)), float(np.median(final_ms))
     ref50 = float(np.median(wall["reference"]))
     c50, cref50 = float(np.median(cpu["online"])), float(np.median(cpu["reference"]))
     gflops = matmul_gflops()
     print(f"{a.network}: {count_parameters(model):,} parameters, torch {torch.__version__}, 1 thread "
           f"({gflops:.0f} GFLOP/s on a 512x512 float32 matmul)")
-    print(f"online frame (embed + fusion + K/V + one GRU step): p50 {f50:.2f} ms, p90 {np.percentile(frame_ms, 90):.2f} ms")
+    f95 = float(np.percentile(frame_ms, 95))
+    print(f"online frame (embed + fusion + K/V + one GRU step): p50 {f50:.2f} ms, "
+          f"p90 {np.percentile(frame_ms, 90):.2f} ms, p95 {f95:.2f} ms")
     print(f"  CPU time p50 {c50:.2f} ms; module path (previous implementation), same frames alternately: "
           f"p50 {ref50:.2f} ms wall, {cref50:.2f} ms CPU: x{ref50 / f50:.2f} wall, x{cref50 / c50:.2f} CPU; "
           f"probabilities equal to {gap:.1e}")
+    if floor50 is not None:
+        print(f"  the ViT blocks' heavy torch operations alone (GEMMs, exp, GELU, LayerNorm): p50 {floor50:.2f} ms")
     print(f"estimate at {a.frames} frames (readout, saliency, cue, sentence): p50 {fin50:.3f} ms")
     for n, v in recompute.items():
         print(f"recompute {n:>3} frames through forward: {v:.1f} ms")
     ratio = recompute[a.frames] / (f50 + fin50)
     print(f"estimate at frame {a.frames}: online {f50 + fin50:.2f} ms vs recompute {recompute[a.frames]:.1f} ms: x{ratio:.1f}")
     print(json.dumps({
-        "network": a.network, "frames": a.frames, "frame_ms_p50": round(f50, 3), "final_ms_p50": round(fin50, 3),
+        "network": a.network, "frames": a.frames, "frame_ms_p50": round(f50, 3), "frame_ms_p95": round(f95, 3),
+        "final_ms_p50": round(fin50, 3),
         "recompute_ms_10": round(recompute[10], 2), "recompute_ms_50": round(recompute[50], 2),
         f"recompute_ms_{a.frames}": round(recompute[a.frames], 2), f"ratio_{a.frames}": round(ratio, 1),
         "cpu_matmul_gflops": round(gflops, 1), "frame_cpu_ms_p50": round(c50, 3),
         "module_path_frame_ms_p50": round(ref50, 3), "module_path_frame_cpu_ms_p50": round(cref50, 3),
+        "vit_ops_floor_ms": None if floor50 is None else round(floor50, 3),
         "speedup": round(ref50 / f50, 2), "speedup_cpu": round(cref50 / c50, 2), "paths_prob_gap": gap,
         "loadavg_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }))
