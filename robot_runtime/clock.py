@@ -288,9 +288,10 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
     finished = loop.create_future()
     waiter: asyncio.Future[None] | None = None
     ended = False
+    want = 1  # the first item as soon as it exists, then batches
 
     def enough() -> bool:
-        return ended or len(buf) >= batch
+        return ended or len(buf) >= want
 
     def wake() -> None:
         if waiter is not None and not waiter.done():
@@ -310,7 +311,7 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
                 if stop.is_set():
                     break
                 buf.append((0, x))
-                if waiter is not None and len(buf) >= batch:  # the consumer re-checks after setting `waiter`
+                if waiter is not None and len(buf) >= want:  # the consumer re-checks after setting `waiter`
                     loop.call_soon_threadsafe(wake)
         except BaseException as e:  # handed to the consumer, raised there
             entry = (2, e)
@@ -335,6 +336,7 @@ async def iterate_blocking(clock: Clock, items: Iterator[T], depth: int = 8, nam
                                 await waiter
                         finally:
                             waiter = None
+                want = batch
             kind, value = buf.popleft()
             if kind == 1:
                 return

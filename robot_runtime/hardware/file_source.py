@@ -20,7 +20,7 @@ from ..clock import iterate_blocking
 from ..config import setting
 from ..module import ModuleError
 from .interfaces import AudioBlock, Backend, Camera, CameraImage, Devices, Microphone
-from .media import RATE, AudioStream, MediaError, VideoReader, has_audio
+from .media import RATE, AudioStream, MediaError, NoAudioTrack, VideoReader
 
 BLOCK = 320  # 20 ms at 16 kHz
 AHEAD = 8  # frames decoded ahead of the pipeline (8 VGA frames: 7 MB)
@@ -134,14 +134,18 @@ async def open_files(video: str, audio: str, clock: Any, mono: bool = False, nam
         raise ModuleError(f"[source.{name}] needs a video or an audio file: --video PATH and/or --audio PATH")
 
     def open_audio() -> AudioStream | None:
-        path = audio or (video if has_audio(video) else "")
-        return AudioStream(path) if path else None
+        if audio:
+            return AudioStream(audio)
+        try:
+            return AudioStream(video)  # the video's own track, if it has one
+        except NoAudioTrack:
+            return None
 
     jobs = [clock.run_blocking(open_audio)]
     if video:
         jobs.append(clock.run_blocking(VideoReader, video))
     results = await asyncio.gather(*jobs, return_exceptions=True)
-    for r in results:
+    for r in results[::-1]:  # the video's error first: a broken video's audio is broken too, for the same reason
         if isinstance(r, MediaError):
             raise ModuleError(str(r)) from None
         if isinstance(r, BaseException):

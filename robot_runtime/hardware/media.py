@@ -31,6 +31,10 @@ class MediaError(UserError):
     user_error = True
 
 
+class NoAudioTrack(MediaError):
+    """A readable file without audio: an error where audio is asked for, fine for a video played silent."""
+
+
 def _check_exists(path: Path) -> None:
     if not path.exists():
         raise MediaError(f"{path}: no such file")
@@ -256,17 +260,6 @@ def open_video(path: str | os.PathLike[str]) -> VideoReader:
     return VideoReader(path)
 
 
-def has_audio(path: str | os.PathLike[str]) -> bool:
-    """Whether a (video) file has an audio track."""
-    import av
-
-    try:
-        with av.open(str(path)) as c:
-            return bool(c.streams.audio)
-    except av.error.FFmpegError:
-        return False
-
-
 class _ChunkedResampler:
     """Polyphase resampling of a stream, chunk by chunk, giving the same samples as one :func:`resample` call on
     the whole signal: each chunk is filtered with ``pad`` input samples of context each side, and chunk borders fall
@@ -324,7 +317,7 @@ class AudioStream:
             raise MediaError(f"{self.path}: not a readable audio or video file ({_one_line(e)})") from None
         try:
             if not self._container.streams.audio:
-                raise MediaError(f"{self.path}: has no audio track")
+                raise NoAudioTrack(f"{self.path}: has no audio track")
             stream = self._container.streams.audio[0]
             self.channels = stream.codec_context.channels or 1
             self.source_rate = int(stream.codec_context.sample_rate or stream.rate)
