@@ -6,7 +6,8 @@ queues -> stop the other modules (they flush) -> cancel what is left.
 
 A crash in a module (an exception in a handler or task) is logged with the module name and the message; the module
 is stopped and rebuilt after a backoff on the runtime clock, doubling with each crash. After ``max_restarts`` crashes
-within ``restart_window_s`` it is stopped for good and reported on ``runtime.module`` - the runtime keeps going.
+within ``restart_window_s`` it is stopped for good and reported on ``runtime.module`` - the runtime keeps going,
+unless it was the last source: then the run ends with exit code 2.
 """
 
 from __future__ import annotations
@@ -136,6 +137,9 @@ class Runtime:
             r.status = "failed"
             self.log.error("module_failed", module=r.name, crashes=len(r.crashes), error=r.last_error)
             await self._status(r, "failed", r.last_error)
+            if r.cls.is_source and not any(x.cls.is_source and x.status == "running" for x in self.runners.values()):
+                # nothing left to perceive: end the run (exit 2) rather than idle, or tick forever on a fake clock
+                self.fail(r.name, f"source module {r.name} failed after {len(r.crashes)} crashes: {r.last_error}")
             return
         delay = min(10.0, s.restart_backoff_s * 2 ** (len(r.crashes) - 1))
         await self._status(r, "restarting", r.last_error)

@@ -101,6 +101,26 @@ class SourceMetronome(Metronome):
     is_source = True
 
 
+class FragileSource(Fragile):
+    name = "fragile_source"
+    is_source = True
+
+
+async def test_the_last_source_failing_for_good_ends_the_run_with_exit_code_2(make_runtime):
+    """Without a source nothing more can happen; on a fake clock the other timers would tick forever."""
+    FragileSource.starts = 0
+    cfg = {"runtime": {"max_restarts": 1, "restart_window_s": 60.0}}
+    async with make_runtime([plugin(Metronome, FragileSource)], config=cfg) as h:
+        await h.publish(POKE, Tick(1))
+        await h.advance(5.0)
+        assert h.status("fragile_source") == "running" and not h.runtime._stop.is_set()  # restarted once
+        await h.publish(POKE, Tick(2))
+        await h.advance(5.0)
+        assert h.status("fragile_source") == "failed"
+        assert h.runtime._stop.is_set() and h.runtime.exit_code == 2
+        assert "fragile_source failed after 2 crashes: RuntimeError: bad poke 2" in h.runtime.fatal_error
+
+
 async def test_shutdown_stops_sources_first_then_delivers_every_reliable_message(make_runtime):
     async with make_runtime([plugin(SourceMetronome, Sink)]) as h:
         await h.advance(2.0)
