@@ -2,25 +2,24 @@
 ``robot-runtime run`` process, the decision half (memory, controller, actions, speech) in another, bridged on
 loopback in peer mode.
 
-* The decisions the decision half logs are those of the single-process run of the same plugins.
+* On one lockstep clock (``run --fast`` on both sides, ``[bridge] clock = "leader"`` / ``"follower"``) the decisions
+  the decision half logs are exactly those of a single-process ``run --fast`` of the same plugins: every field,
+  the reason with its confidence figure, and the clock time of each decision.
 * Killing the decision half is reported by the perception half, which plays the demo to its end; a restarted
-  decision half rejoins and decides again.
+  decision half rejoins and decides again (on the real clock).
 
-Both runs are on the real clock (two processes cannot share a fake one), about 30 s each, so the robot's replies
-come when the speech-to-text of a loaded machine lets them. A reply that overlaps the last utterance of the scene
-makes the robot deaf to it (it does not listen to itself), so that utterance is decided in one run and not in the
-other depending on the machine's speed: the comparison is over the utterances both runs decided, at least two,
-and leaves out the confidence figure in the reason (see ``essentials``).
+The three fake-clock processes run at once: on a fake clock the machine's load changes how long a run takes, not
+what it does.
 """
 
 import importlib
 import json
-import re
 from pathlib import Path
 
 import pytest
 
 from robot_runtime import plugins as pl
+from robot_runtime.events import read_events
 
 from test_bridge_processes import Proc, free_port, until
 
@@ -57,55 +56,53 @@ def halves():
     return config_plugins(SPLIT / "perception.toml"), config_plugins(SPLIT / "decision.toml")
 
 
-def split_pair(tmp: Path, perception: list[str], decision: list[str]) -> tuple[Proc, Proc]:
+def split_pair(tmp: Path, perception: list[str], decision: list[str], lockstep: bool = False) -> tuple[Proc, Proc]:
     ep = json.dumps([f"tcp/127.0.0.1:{free_port()}"])
+    fast = ('runtime.clock="fake"',) if lockstep else ()
+    lead = ('bridge.clock="leader"', 'bridge.followers=["decision"]') if lockstep else ()
     per = Proc(tmp, "perception", SPLIT / "perception.toml",
                (f"runtime.plugins={json.dumps(plugin_names(perception))}", f"bridge.listen={ep}",
-                'hardware.tts="off"'))
+                'hardware.tts="off"', *fast, *lead))
     dec = Proc(tmp, "decision", SPLIT / "decision.toml",
-               (f"runtime.plugins={json.dumps(plugin_names(decision))}", f"bridge.connect={ep}"))
+               (f"runtime.plugins={json.dumps(plugin_names(decision))}", f"bridge.connect={ep}", *fast,
+                *(('bridge.clock="follower"',) if lockstep else ())))
     return per, dec
 
 
-def essentials(decisions: list[dict]) -> dict[int, tuple]:
-    """What was decided and why, without the confidence figure: on the real clock the perception drops frames
-    as the machine's load dictates, so the same estimate can read 85 % in one run and 86 % in the next."""
-    return {d["utterance_id"]: (d["estimated"], d["addressee"], d["action"], d["corrected"],
-                                re.sub(r"\d+ %", "N %", d["reason"])) for d in decisions}
+def decisions(proc: Proc) -> list[tuple[float, dict]]:
+    """Each decision of the run with its clock time."""
+    return [(e["t"], e["payload"]) for e in read_events(proc.events) if e["topic"] == "decision"]
 
 
-def test_split_run_decides_as_the_single_process_run(tmp_path, halves):
+def test_split_run_on_one_lockstep_clock_decides_exactly_as_one_process(tmp_path, halves):
     perception, decision = halves
+    assert perception[0] == decision[0] == "bridge"  # first: its gate is on before any other module's timer
     single_cfg = tmp_path / "single.toml"
-    single_cfg.write_text('[runtime]\nsource = "demo"\ndashboard = "off"\n'
-                          f"plugins = {json.dumps(plugin_names(perception[:-1] + decision[1:]))}\n"
+    single_cfg.write_text('[runtime]\nsource = "demo"\ndashboard = "off"\nclock = "fake"\n'
+                          f"plugins = {json.dumps(plugin_names(perception[1:] + decision[1:]))}\n"
                           '[hardware]\ntts = "off"\n')
     single = Proc(tmp_path, "single", single_cfg)
-    per, dec = split_pair(tmp_path, perception, decision)
+    per, dec = split_pair(tmp_path, perception, decision, lockstep=True)
     try:
-        single.start()
-        assert single.p.wait(180) == 0, single.log.read_text()[-3000:]
-        dec.start()
+        dec.start()  # the follower first: the leader holds its clock until it has reported (either order works)
         per.start()
-        assert per.p.wait(180) == 0, per.log.read_text()[-3000:]
-        assert dec.p.wait(30) == 0, dec.log.read_text()[-3000:]
+        single.start()
+        assert single.p.wait(300) == 0, single.log.read_text()[-3000:]
+        assert per.p.wait(300) == 0, per.log.read_text()[-3000:]
+        assert dec.p.wait(60) == 0, dec.log.read_text()[-3000:]
     finally:
         for p in (single, per, dec):
             p.kill()
-    ref, got = essentials(single.decisions()), essentials(dec.decisions())
-    common = sorted(set(ref) & set(got))
+    ref, got = decisions(single), decisions(dec)
     print("single-process decisions:", ref)
     print("split decisions:         ", got)
-    assert len(common) >= 2, (ref, got)
-    assert common == sorted(ref)[:len(common)]  # the same utterances, from the first on
-    # Both runs are on the real clock, each under a different CPU load, so a head-turn estimate made from a few
-    # frames can land on either side of its threshold in one run and not the other (seen: LEFT vs RIGHT on the
-    # scene's second utterance). The first utterance, addressed to the robot face-on, must decide the same.
-    # Making the whole comparison exact needs both halves on one fake clock (issue 11 stays open for that).
-    first = common[0]
-    assert got[first] == ref[first], (ref, got)
+    assert len({d["utterance_id"] for _, d in ref}) >= 3
+    assert got == ref  # whole payloads (reason and confidence included) and clock times
     assert not per.messages("decision")  # decided on the other side only
-    assert dec.logged("stop_requested")[0]["reason"].startswith("the remote source ended")
+    # the decision half stopped where the single process did: the end linger after the demo's end
+    assert [r["clock"] for r in dec.logged("stop_requested")] == [r["clock"] for r in single.logged("stop_requested")]
+    assert len(per.logged("bridge_lockstep_follower_joined", follower="decision")) == 1
+    assert not per.logged("bridge_lockstep_gave_up")
 
 
 def test_losing_the_decision_half_is_reported_and_it_rejoins(tmp_path, halves):

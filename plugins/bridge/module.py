@@ -10,6 +10,10 @@ token ``<namespace>/@bridge/<id>``; the others see it appear and vanish, which i
 Zenoh's API blocks and calls back on its own threads, so nothing here calls Zenoh from the event loop except at
 start and stop: outgoing messages go through an :class:`~.outbox.Outbox` (one sender thread), incoming ones
 through an :class:`~.inbox.Inbox` (one task on the loop).
+
+With ``clock = "leader"`` / ``"follower"`` (fake clock only: ``run --fast``) the runtimes share one logical clock,
+the lockstep of :mod:`.lockstep`: the bridge gates its FakeClock, holds what arrives until every runtime is idle,
+and exchanges small reports and commands on ``<namespace>/@lockstep/report`` and ``.../command``.
 """
 
 from __future__ import annotations
@@ -17,17 +21,21 @@ from __future__ import annotations
 import asyncio
 import os
 import re
+import secrets
 import socket
 from dataclasses import dataclass
 from typing import Any
 
 from robot_runtime.bus import Bus, Message, Topic
+from robot_runtime.clock import FakeClock
 from robot_runtime.config import setting
 from robot_runtime.module import Module, ModuleError
 from robot_runtime.topics import SOURCE_ENDED
 
 from .codec import CodecError, Decoder, Encoder, Incompatible, preload_jpeg, read_header
+from .courier import Courier
 from .inbox import Inbox
+from .lockstep import ROLES, Command, Lockstep, Report
 from .outbox import Outbox
 from .session import SessionError, SessionSettings, open_session
 from .topics import PEER, PeerStatus
@@ -54,6 +62,14 @@ class BridgeConfig:
     reliable_high_water: int = setting(1000, min=2, help="reliable messages queued (for the network, or from it for "
                                                           "this loop) beyond which their publishers are held back; "
                                                           "nothing is dropped")
+    clock: str = setting("off", choices=ROLES, help="one logical fake clock across runtimes (needs [runtime] clock = "
+                                                    "\"fake\"): the runtime with the finite source leads, the "
+                                                    "others follow; off: each runtime keeps its own clock")
+    followers: list[str] = setting([], help="clock = \"leader\": names of the followers whose first report the "
+                                            "clock waits for before it starts")
+    lockstep_timeout_s: float = setting(10.0, min=0.1, max=3600.0,
+                                        help="lockstep: a message still missing after this many wall seconds is "
+                                             "taken as lost (logged) and the clock goes on")
 
 
 class Bridge(Module):
@@ -78,6 +94,20 @@ class Bridge(Module):
         if not _CHUNK.match(self.peer_id):
             raise ModuleError(f"[bridge] name {self.peer_id!r} may only hold letters, digits, '_', '-' and '.'")
         self.namespace = ns
+        self.lockstep: Lockstep | None = None
+        self._ready = False
+        self.inc = secrets.token_hex(4)  # this incarnation: a restarted runtime is a new participant
+        if c.clock != "off":
+            clock = self.ctx.clock
+            if self.ctx.runtime_config.clock != "fake" or not isinstance(clock, FakeClock):
+                raise ModuleError(f'[bridge] clock = "{c.clock}" shares one fake clock across runtimes: run with '
+                                  '--fast (or set [runtime] clock = "fake"), or set [bridge] clock = "off"')
+            if clock.now() > 0:
+                self.ctx.log.warning("bridge_lockstep_late", clock=clock.now(),
+                                     hint="list bridge first in [runtime] plugins, so no timer fires before it")
+            self.lockstep = Lockstep(c.clock, self.peer_id, self, self.ctx.log, clock.now, tuple(c.followers),
+                                     c.lockstep_timeout_s, on_leader_lost=self._leader_lost)
+            clock.gate = self.lockstep.gate  # before the first await: time stands still from here on
         self.out_topics = self._topics(c.publish, "publish")
         self.in_topics = self._topics(c.subscribe, "subscribe")
         self.encoders = {n: Encoder(self.peer_id, n, t.type, c.jpeg_quality) for n, t in self.out_topics.items()}
@@ -96,14 +126,16 @@ class Bridge(Module):
         except SessionError as e:
             raise ModuleError(f"[bridge] {e}") from None
         s = self.session
-        self._publishers = {
+        lock = self.lockstep
+        self._publishers = {  # lockstep: nothing may be dropped on the way, or the leader would wait for it
             n: s.declare_publisher(
                 self.key(n), express=c.express, priority=zenoh.Priority.DATA,
-                congestion_control=(zenoh.CongestionControl.BLOCK if t.policy.kind == "reliable"
+                congestion_control=(zenoh.CongestionControl.BLOCK if t.policy.kind == "reliable" or lock
                                     else zenoh.CongestionControl.DROP))
             for n, t in self.out_topics.items()
         }
-        self.inbox = Inbox(self.loop, self._republish, self._republish_nowait, c.reliable_high_water)
+        self.inbox = Inbox(self.loop, self._republish, self._republish_nowait, c.reliable_high_water,
+                           on_wake=lock.poke if lock else None, hold=lock is not None)
         self.ctx.spawn(self.inbox.drain(), name="bridge:inbox")
         # indirect=False: called on Zenoh's receiving thread, so samples from one peer stay in the order sent,
         # across topics (the default gives each subscriber its own Python thread, which reorders them).
@@ -112,20 +144,111 @@ class Bridge(Module):
                                  allowed_origin=zenoh.Locality.REMOTE)
             for n, t in self.in_topics.items()
         ]
+        if lock is not None:
+            self._declare_lockstep(lock)
         self._token = s.liveliness().declare_token(f"{ns}/@bridge/{self.peer_id}")
         self._peer_sub = s.liveliness().declare_subscriber(
             f"{ns}/@bridge/*", zenoh.handlers.Callback(self._on_liveliness, indirect=False), history=True)
         self._room = asyncio.Event()
         self.outbox = Outbox(self._send, c.reliable_high_water, self._send_failed,
-                             on_room=lambda: self._on_loop(self._room.set))
+                             on_room=lambda: self._on_loop(self._room.set),
+                             on_idle=(lambda: self._on_loop(lock.poke)) if lock else None)
         self.outbox.start(name=f"bridge-sender-{self.peer_id}")
         self._untap = self.bus.tap(self._tap)
         for t in self.out_topics.values():
             if t.policy.kind == "reliable":
                 self.ctx.subscribe(t, self._gate)
         self.ctx.provide("bridge", self)
+        self._ready = True
+        if lock is not None:
+            lock.poke()
+            await self._join(lock, rt)
         self.ctx.log.info("bridge_started", id=self.peer_id, zid=str(s.zid()), listen=list(c.listen),
-                          connect=list(c.connect), publish=sorted(self.out_topics), subscribe=sorted(self.in_topics))
+                          connect=list(c.connect), publish=sorted(self.out_topics), subscribe=sorted(self.in_topics),
+                          clock=c.clock)
+
+    # -- lockstep: the node the protocol runs on --------------------------------------------------------------------
+    def _declare_lockstep(self, lock: Lockstep) -> None:
+        import zenoh
+
+        s, ns = self.session, self.namespace
+        mine, theirs = ("command", "report") if lock.role == "leader" else ("report", "command")
+        pub = s.declare_publisher(f"{ns}/@lockstep/{mine}", priority=zenoh.Priority.DATA_HIGH,
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        self._lockstep_pub = pub
+        self.courier = Courier(lambda key, data: pub.put(data), self._courier_failed,
+                               name=f"bridge-lockstep-{self.peer_id}")
+        decode = Report.decode if lock.role == "leader" else Command.decode
+        handle = lock.on_report if lock.role == "leader" else lock.on_command
+
+        def on_sample(sample: Any) -> None:
+            if self._closed:
+                return
+            try:
+                item = decode(sample.payload.to_bytes())
+            except (ValueError, KeyError, TypeError) as e:
+                self._on_loop(self.ctx.log.error, "bridge_lockstep_bad_message", error=f"{type(e).__name__}: {e}")
+                return
+            self._on_loop(handle, item)
+
+        self._lockstep_sub = s.declare_subscriber(f"{ns}/@lockstep/{theirs}",
+                                                  zenoh.handlers.Callback(on_sample, indirect=False),
+                                                  allowed_origin=zenoh.Locality.REMOTE)
+
+    async def _join(self, lock: Lockstep, rt: Any) -> None:
+        """Hold this runtime's start (the modules listed after the bridge) until the lockstep is joined, so that
+        what they publish at clock time 0 reaches the other side as it would in one process."""
+        waiting = lock.followers_text() if lock.role == "leader" else "a leader"
+        said = False
+        while not lock.joined() and not rt.stop_reason:
+            if not said:
+                said = True
+                self.ctx.log.info("bridge_lockstep_waiting", role=lock.role, waiting_for=waiting)
+            try:
+                await asyncio.wait_for(lock.joined_event.wait(), 0.5)  # wall-clock: other processes starting
+            except TimeoutError:
+                pass
+        if lock.joined():
+            self.ctx.log.info("bridge_lockstep_joined", role=lock.role, leader=lock.leader or self.peer_id)
+
+    def snapshot(self, epoch: int, due: float | None) -> Report | None:
+        if not self._ready:
+            return None
+        sent = self.outbox.sent_so_far()
+        got = self.inbox.arrivals()
+        if sent is None or got is None:
+            return None  # still sending or republishing: the outbox / inbox pokes the lockstep when done
+        arrived, held = got
+        return Report(self.peer_id, self.inc, epoch, due, {k: v for k, v in sent.items() if k in self.out_topics},
+                      tuple(sorted(self.in_topics)), arrived, held)
+
+    def release(self) -> None:
+        self.inbox.release()
+
+    def send_report(self, r: Report) -> None:
+        self.courier.send("report", r.encode())
+
+    def send_command(self, c: Command) -> None:
+        self.courier.send("command", c.encode())
+
+    def _courier_failed(self, err: BaseException) -> None:
+        if not self._closed:
+            self._on_loop(self.ctx.log.error, "bridge_lockstep_send_failed", error=f"{type(err).__name__}: {err}")
+
+    def _leader_lost(self, leader: str) -> None:
+        self.ctx.log.warning("bridge_lockstep_leader_lost", leader=leader, note="this runtime stops: its clock "
+                             "cannot go on without the leader's")
+        self._ungate()
+        self.ctx.request_stop(f"the lockstep leader {leader} was lost")
+
+    def _ungate(self) -> None:
+        lock = getattr(self, "lockstep", None)
+        if lock is None:
+            return
+        lock.close()
+        clock = self.ctx.clock
+        if isinstance(clock, FakeClock) and clock.gate == lock.gate:
+            clock.gate = None
 
     def key(self, topic_name: str) -> str:
         return f"{self.namespace}/{topic_name}"
@@ -186,8 +309,8 @@ class Bridge(Module):
                 self._refuse("?", topic.name, str(e))
                 return
             self.received[topic.name] = self.received.get(topic.name, 0) + 1
-            self.inbox.put(topic, msg)
-            if reliable:
+            self.inbox.put(topic, msg, (h.sender, h.seq))
+            if reliable and not self.inbox.hold:  # (held arrivals wait for the leader, who waits for them all)
                 while not self.inbox.wait_for_room(0.1) and not self._closed:
                     pass  # our loop lags: hold Zenoh (and so the peer) back rather than queue without bound
 
@@ -207,7 +330,8 @@ class Bridge(Module):
         finally:
             if self._echo is msg:
                 self._echo = None
-        if topic.name == SOURCE_ENDED.name and self.config.stop_on_remote_end:
+        if topic.name == SOURCE_ENDED.name and self.config.stop_on_remote_end and self.lockstep is None:
+            # (on the lockstep clock the runtime's own end-of-source linger applies, at the leader's clock time)
             self.ctx.request_stop(f"the remote source ended ({getattr(msg, 'reason', '')})")
 
     def _republish_nowait(self, topic: Topic[Any], msg: Message) -> None:
@@ -237,7 +361,10 @@ class Bridge(Module):
         else:
             self.peers.discard(peer)
             self.ctx.log.warning("bridge_peer_lost", peer=peer)
+            self.inbox.forget(peer)
         self.inbox.put(PEER, PeerStatus(peer, "joined" if joined else "lost"))
+        if self.lockstep is not None:
+            (self.lockstep.peer_joined if joined else self.lockstep.peer_lost)(peer)
 
     def _on_loop(self, fn: Any, *args: Any, **kwargs: Any) -> None:
         """Run ``fn`` on the event loop (log lines carry the runtime clock, which lives there)."""
@@ -250,12 +377,15 @@ class Bridge(Module):
     def stats(self) -> dict[str, Any]:
         out = {n: {"sent": c.sent, "dropped": c.dropped, "failed": c.failed}
                for n, c in self.outbox.counters.items()}
+        lock = self.lockstep
         return {"id": self.peer_id, "peers": sorted(self.peers), "out": out,
+                "clock": {"role": lock.role, "epoch": lock.epoch, "rounds": lock.rounds} if lock else "off",
                 "in": {n: {"received": self.received.get(n, 0), "delivered": self.inbox.delivered.get(n, 0),
                            "dropped": self.inbox.dropped.get(n, 0)} for n in self.in_topics},
                 "refused": sorted(f"{p}:{t}" for p, t in self.refused)}
 
     async def stop(self) -> None:
+        self._ungate()  # this runtime's clock goes on alone (a stopping runtime must not wait for the others)
         if not hasattr(self, "session"):
             return
         try:
@@ -270,4 +400,7 @@ class Bridge(Module):
                 self.ctx.log.info("bridge_stopped", **{k: v for k, v in self.stats().items() if k != "id"})
         finally:
             self._closed = True
+            courier = getattr(self, "courier", None)
+            if courier is not None:
+                await self.ctx.run_blocking(courier.close, 1.0)
             await self.ctx.run_blocking(self.session.close)  # an open session would keep the process alive

@@ -32,8 +32,10 @@ class Outbox:
 
     def __init__(self, send: Callable[[Topic[Any], Message], None], high_water: int = 1000,
                  on_error: Callable[[Topic[Any], Message | None, BaseException], None] | None = None,
-                 on_room: Callable[[], None] | None = None) -> None:
+                 on_room: Callable[[], None] | None = None, on_idle: Callable[[], None] | None = None) -> None:
         self._send = send
+        self._on_idle = on_idle or (lambda: None)
+        self.last_seq: dict[str, int] = {}  # per topic: seq of the last message sent
         self._on_error = on_error or (lambda topic, msg, err: None)
         self._on_room = on_room or (lambda: None)
         self._cond = threading.Condition()
@@ -74,6 +76,13 @@ class Outbox:
         with self._cond:
             return len(self._reliable) + sum(len(s) for s in self._lossy.values()) + self._busy
 
+    def sent_so_far(self) -> dict[str, int] | None:
+        """Per topic, the seq of the last message sent; None while something is still queued or being sent."""
+        with self._cond:
+            if self._busy or self._reliable or any(self._lossy.values()):
+                return None
+            return dict(self.last_seq)
+
     # -- thread side ----------------------------------------------------------------------------------------------
     def _next(self) -> tuple[Topic[Any], Message] | None:
         """The pending message with the lowest sequence number (call with the lock held)."""
@@ -89,7 +98,9 @@ class Outbox:
             with self._cond:
                 item = self._next()
                 while item is None:
-                    self._busy = False
+                    if self._busy:
+                        self._busy = False
+                        self._on_idle()
                     if self._closing:
                         self._cond.notify_all()
                         return
@@ -103,6 +114,7 @@ class Outbox:
             try:
                 self._send(topic, msg)
                 self.counters[topic.name].sent += 1
+                self.last_seq[topic.name] = msg.seq
             except Exception as e:  # one bad message must not stop the bridge
                 self.counters[topic.name].failed += 1
                 self._on_error(topic, msg, e)
