@@ -8,6 +8,7 @@ import json
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +129,102 @@ def test_tracks_keep_their_ids_over_video_frames():
     cap.release()
     perceiver.close()
     assert ids == [[1]] * 12
+
+
+def scene_changes() -> list[np.ndarray]:
+    """640x480 frames whose face count goes 1, 1, 2, 2, 1, 2, 1, 1: the astronaut walking right, cut with the two
+    people (letterboxed)."""
+    cv2 = pytest.importorskip("cv2")
+    astronaut = np.zeros((480, 640, 3), np.uint8)
+    astronaut[:, 80:560] = cv2.resize(load_rgb(ASTRONAUT), (480, 480), interpolation=cv2.INTER_AREA)
+    two = np.zeros((480, 640, 3), np.uint8)
+    two[52:428] = cv2.resize(load_rgb(TWO), (640, 376), interpolation=cv2.INTER_AREA)
+    walk = [np.roll(astronaut, 6 * i, axis=1) for i in range(6)]
+    return [walk[0], walk[1], two, two, walk[2], two, walk[3], walk[4]]
+
+
+@needs_data
+def test_pose_beside_the_detector_gives_what_running_them_in_turn_gives():
+    """The pose tracking pass runs on a worker thread while the face detector runs; across frames where the number
+    of faces changes, every face, joint, crop and track is what the two models give one after the other."""
+    pytest.importorskip("mediapipe")
+    frames = scene_changes()
+    runs = {}
+    for concurrent in (True, False):
+        pose = MediapipePose()
+        threads: list[str] = []
+        track = pose.track
+        pose.track = lambda image: (threads.append(threading.current_thread().name), track(image))[1]
+        perceiver = Perceiver(make_detector("mediapipe"), pose, Sort(max_age=1, min_hits=0), concurrent=concurrent)
+        views = [perceiver.process(f) for f in frames]
+        perceiver.close()
+        runs[concurrent] = views, threads
+    (views, threads), (seq_views, seq_threads) = runs[True], runs[False]
+    assert [len(v.faces) for v in views] == [1, 1, 2, 2, 1, 2, 1, 1]
+    # the tracking pass ran on the one-face frames and on every frame after one: beside the detector where it was
+    # known in advance (not on a one-face frame after two faces), in turn without concurrency
+    beside = [t.startswith("pose-track") for t in threads]
+    assert beside == [True, True, True, False, True, False, True] and len(seq_threads) == 7
+    assert not any(t.startswith("pose-track") for t in seq_threads)
+    for a, b in zip(views, seq_views):
+        assert [f.box for f in a.faces] == [f.box for f in b.faces]
+        assert len(a.poses) == len(b.poses) and all(np.array_equal(p.joints, q.joints) for p, q in zip(a.poses, b.poses))
+        assert [(p.track_id, p.track_box, p.square) for p in a.people] == [(p.track_id, p.track_box, p.square)
+                                                                           for p in b.people]
+        assert all(np.array_equal(p.crop, q.crop) for p, q in zip(a.people, b.people))
+
+
+@needs_data
+def test_pose_threads_split_the_model_run_without_changing_the_joints():
+    pytest.importorskip("mediapipe")
+    image = load_rgb(ASTRONAUT)
+    one, two = MediapipePose(threads=1), MediapipePose(threads=2)
+    try:
+        # the thread count reached both inference nodes (person detector, landmarks) of the running graph
+        assert two._video._graph.text_config.count("num_threads: 2") == 2
+        assert "num_threads" not in one._video._graph.text_config
+        for _ in range(2):  # the first frame runs the person detector, the second tracks
+            (a,), (b,) = one.estimate(image, []), two.estimate(image, [])
+            np.testing.assert_allclose(a.joints, b.joints, atol=1e-3)
+    finally:
+        one.close()
+        two.close()
+
+
+def test_a_failing_detector_waits_for_the_pose_pass_it_started():
+    """A detector error reaches the caller only once the pose pass on the same frame is over, so the models are never
+    released (Perceiver.close) under a running pass."""
+    started, release = threading.Event(), threading.Event()
+    done: list[bool] = []
+
+    class Pose:
+        name = "fake"
+
+        def track_next(self) -> bool:
+            return True
+
+        def track(self, image: np.ndarray) -> list:
+            started.set()
+            release.wait(10)
+            done.append(True)
+            return []
+
+        def estimate(self, image, faces, tracked=None):
+            return tracked
+
+    class Detector:
+        name = "fake"
+
+        def detect(self, image: np.ndarray) -> list:
+            assert started.wait(10), "the pose pass did not start beside the detector"
+            release.set()
+            raise RuntimeError("camera unplugged")
+
+    perceiver = Perceiver(Detector(), Pose(), Sort())
+    with pytest.raises(RuntimeError, match="camera unplugged"):
+        perceiver.process(np.zeros((48, 64, 3), np.uint8))
+    assert done == [True]
+    perceiver.close()
 
 
 # -- conversions -------------------------------------------------------------------------------------------------

@@ -3,14 +3,17 @@
 mediapipe Pose finds one person per image. To cover everyone in view, when there are several faces it is run on a
 region around each face (wide enough for the arms, reaching down the body) and the landmarks are mapped back; a
 result whose nose is not on that face is discarded (the region caught a neighbour). With one face or none it runs on
-the whole frame in tracking mode, which is faster on video. YOLOv8-pose finds every person in one pass.
+the whole frame in tracking mode, which is faster on video. The tracking pass also runs on a frame after one with at
+most one face whatever this frame holds, so a caller may start it before the faces are known (the pipeline runs it
+beside the face detector) and mediapipe's tracker sees the same frames either way. YOLOv8-pose finds every person in
+one pass.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -43,6 +46,20 @@ class PoseEstimator(Protocol):
     def estimate(self, image: np.ndarray, faces: list[FaceDetection]) -> list[BodyPose]: ...
 
 
+@runtime_checkable
+class TrackingPoseEstimator(Protocol):
+    """A pose estimator with a whole-frame pass that may run before the faces are known (see MediapipePose)."""
+
+    name: str
+
+    def track_next(self) -> bool: ...
+
+    def track(self, image: np.ndarray) -> list[BodyPose]: ...
+
+    def estimate(self, image: np.ndarray, faces: list[FaceDetection],
+                 tracked: list[BodyPose] | None = None) -> list[BodyPose]: ...
+
+
 def body_region(box: tuple[float, float, float, float], width: int, height: int) -> tuple[int, int, int, int]:
     """The part of the frame where the body of the face ``box`` should be: ``x0, y0, x1, y1`` integer pixels."""
     x1, y1, x2, y2 = box
@@ -65,23 +82,51 @@ def nose_on_face(pose: BodyPose, box: tuple[float, float, float, float], margin:
     return bool(x1 - mx <= nose[0] <= x2 + mx and y1 - my <= nose[1] <= y2 + my)
 
 
+def _pose_class(threads: int) -> Any:
+    """mediapipe's ``Pose``, or with ``threads`` > 1 a subclass whose models run on that many XNNPACK threads.
+
+    mediapipe 0.10.21 builds the Pose graph from a file and offers no option for the inference calculators' thread
+    count, so the subclass sets it in the graph config that ``SolutionBase`` builds before starting the graph."""
+    from mediapipe.calculators.tensor.inference_calculator_pb2 import InferenceCalculatorOptions
+    from mediapipe.python.solutions import pose as mp_pose
+
+    if threads <= 1:
+        return mp_pose.Pose
+
+    class ThreadedPose(mp_pose.Pose):  # type: ignore[misc, valid-type]
+        def _initialize_graph_interface(self, *args: Any, **kwargs: Any) -> Any:
+            config = super()._initialize_graph_interface(*args, **kwargs)
+            nodes = [n for n in config.node if n.calculator == "InferenceCalculatorCpu"]
+            if not nodes:
+                raise DetectorError("pose estimator 'mediapipe': no inference node to set pose_threads on "
+                                    "(is mediapipe 0.10.21 installed?)")
+            for n in nodes:
+                n.options.Extensions[InferenceCalculatorOptions.ext].delegate.xnnpack.num_threads = threads
+            return config
+
+    return ThreadedPose
+
+
 class MediapipePose:
     """mediapipe 0.10.21 Pose with ``model_complexity=1``, the one model whose weights ship in the wheel
-    (complexities 0 and 2 download theirs on first use)."""
+    (complexities 0 and 2 download theirs on first use). ``threads`` > 1 splits each model run over that many
+    threads (XNNPACK): 2 nearly halve a frame's pose time on two idle cores, but their workers wait for each other
+    at every layer, so on cores busy with other work a frame takes longer than with 1."""
 
     name = "mediapipe"
 
-    def __init__(self, min_confidence: float = 0.5, min_visibility: float = 0.5) -> None:
+    def __init__(self, min_confidence: float = 0.5, min_visibility: float = 0.5, threads: int = 1) -> None:
         try:
-            from mediapipe.python.solutions import pose as mp_pose
+            pose_class = _pose_class(threads)
         except ImportError as e:
             raise DetectorError(f"pose estimator 'mediapipe' needs mediapipe==0.10.21 ({e})") from None
-        self._mp, self.min_confidence, self.min_visibility = mp_pose, min_confidence, min_visibility
+        self._pose_class, self.min_confidence, self.min_visibility = pose_class, min_confidence, min_visibility
         self._video = self._make(static=False)
         self._still: Any = None
+        self._last_faces = 0  # faces on the previous frame: decides whether the tracking pass runs (see track_next)
 
     def _make(self, static: bool) -> Any:
-        return self._mp.Pose(
+        return self._pose_class(
             static_image_mode=static, model_complexity=1, min_detection_confidence=self.min_confidence,
             min_tracking_confidence=self.min_confidence,
         )
@@ -100,11 +145,28 @@ class MediapipePose:
             mouth = (float(ml[0] + mr[0]) / 2, float(ml[1] + mr[1]) / 2)
         return BodyPose(joints, mouth)
 
-    def estimate(self, image: np.ndarray, faces: list[FaceDetection]) -> list[BodyPose]:
+    def track_next(self) -> bool:
+        """Whether :meth:`track` runs on the next frame whatever faces it holds (it does after a frame with at most
+        one face), so that a caller may run it before the faces are known and pass its result to :meth:`estimate`."""
+        return self._last_faces <= 1
+
+    def track(self, image: np.ndarray) -> list[BodyPose]:
+        """The whole-frame pass in tracking mode: the person mediapipe's tracker follows, or none."""
         h, w = image.shape[:2]
+        pose = self._run(self._video, image, 0, 0, w, h)
+        return [pose] if pose is not None else []
+
+    def estimate(self, image: np.ndarray, faces: list[FaceDetection],
+                 tracked: list[BodyPose] | None = None) -> list[BodyPose]:
+        """Poses of the people whose ``faces`` are given. ``tracked`` is :meth:`track` of this ``image`` when the
+        caller ran it already because :meth:`track_next` said so; otherwise the pass runs here when due, so the
+        tracker's state is the same whichever way it is called."""
+        h, w = image.shape[:2]
+        if tracked is None and (len(faces) <= 1 or self._last_faces <= 1):
+            tracked = self.track(image)
+        self._last_faces = len(faces)
         if len(faces) <= 1:
-            pose = self._run(self._video, image, 0, 0, w, h)
-            return [pose] if pose is not None else []
+            return tracked or []
         if self._still is None:
             self._still = self._make(static=True)
         out = []
@@ -149,9 +211,9 @@ POSE_ESTIMATORS = ("mediapipe", "yolo", "off")
 
 
 def make_pose_estimator(name: str, *, min_confidence: float = 0.5, min_visibility: float = 0.5,
-                        yolo_weights: str | Any = "") -> PoseEstimator | None:
+                        yolo_weights: str | Any = "", threads: int = 1) -> PoseEstimator | None:
     if name == "mediapipe":
-        return MediapipePose(min_confidence, min_visibility)
+        return MediapipePose(min_confidence, min_visibility, threads)
     if name == "yolo":
         return YoloPose(yolo_weights, min_confidence, min_visibility)
     if name == "off":

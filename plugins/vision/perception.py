@@ -7,6 +7,7 @@ the output keeps to the addressee estimator's 12.5 Hz whatever the camera's rate
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 from robot_runtime.config import setting
@@ -26,6 +27,9 @@ class PerceptionConfig:
     face_range: str = setting(
         "short", choices=FACE_RANGES, help="mediapipe BlazeFace model: short (within ~2 m, fastest) or full range")
     pose: str = setting("mediapipe", choices=POSE_ESTIMATORS, help="body pose: mediapipe, yolo (YOLOv8-pose), off")
+    pose_threads: int = setting(
+        0, min=0, max=16, help="threads per mediapipe Pose run (XNNPACK): 2 nearly halve its time on idle cores "
+        "but make it several times slower when the cores are busy with other work; 0: 2 with 4 or more cores, else 1")
     rate_hz: float = setting(12.5, min=0.1, max=120.0, help="frames processed per second at most (paper: 12.5)")
     min_face_score: float = setting(0.5, min=0.0, max=1.0, help="drop faces scored below this")
     min_joint_confidence: float = setting(
@@ -37,13 +41,23 @@ class PerceptionConfig:
     iou_threshold: float = setting(0.3, min=0.0, max=1.0, help="SORT: least IoU for a detection to match a track")
 
 
-def build_perceiver(c: PerceptionConfig) -> Perceiver:
-    """Detector, pose estimator and tracker as configured. Raises :class:`DetectorError` with a fix-it message."""
+def pose_threads(setting_value: int) -> int:
+    """The configured thread count, or for 0 the default: 2 where a core is likely free for the second (4 or more
+    cores), else 1 (on 2 cores the rest of the pipeline keeps the other one busy, and a split run then waits)."""
+    if setting_value:
+        return setting_value
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return 2 if cores >= 4 else 1
+
+
+def build_perceiver(c: PerceptionConfig, concurrent: bool = True) -> Perceiver:
+    """Detector, pose estimator and tracker as configured. Raises :class:`DetectorError` with a fix-it message.
+    ``concurrent=False`` runs the two models one after the other (same results; for comparisons)."""
     detector = make_detector(c.detector, min_score=c.min_face_score, yolo_weights=c.yolo_face_weights,
                              face_range=c.face_range)
     pose = make_pose_estimator(c.pose, min_confidence=0.5, min_visibility=c.min_joint_confidence,
-                               yolo_weights=c.yolo_pose_weights)
-    return Perceiver(detector, pose, Sort(c.max_age, c.min_hits, c.iou_threshold))
+                               yolo_weights=c.yolo_pose_weights, threads=pose_threads(c.pose_threads))
+    return Perceiver(detector, pose, Sort(c.max_age, c.min_hits, c.iou_threshold), concurrent)
 
 
 class PerceptionModule(Module):

@@ -5,11 +5,18 @@ it directly). Faces are what is tracked, as in the paper (YOLO faces + SORT); ea
 nose lies on its face, and the face crop cut by the paper's rule from that pose (or, without one, around the face
 box). A person's ``box`` is the face *detection* the track was matched to, not the filter's smoothed box, so the
 crop and the box always describe the same pixels.
+
+The face detector and the pose estimator's whole-frame tracking pass do not depend on each other, so when the pose
+estimator can start that pass before the faces are known (mediapipe Pose after a frame with at most one face), it
+runs on a worker thread while the detector runs on the caller's: mediapipe releases the GIL, and on two cores a
+frame then takes about as long as the pose model alone. Both are joined before anything else happens, so the result
+is the same as running them one after the other (``concurrent=False``).
 """
 
 from __future__ import annotations
 
 import threading
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,7 +24,7 @@ from scipy.optimize import linear_sum_assignment
 
 from robot_runtime import topics
 
-from .bodypose import BodyPose, PoseEstimator, nose_on_face
+from .bodypose import BodyPose, PoseEstimator, TrackingPoseEstimator, nose_on_face
 from .crop import Square, crop, square_from_box, square_from_pose
 from .faces import FaceDetection, FaceDetector
 from .keypoints import J, to_vector
@@ -87,13 +94,17 @@ class Perceiver:
     """Detector + pose estimator + tracker, stepped one frame at a time.
 
     A lock serialises :meth:`process` and :meth:`close`: a module being stopped may still have a frame in flight on
-    a worker thread, and the models must not be released under it.
+    a worker thread, and the models must not be released under it. With ``concurrent`` (the default) a pose
+    estimator that offers ``track_next``/``track`` runs its tracking pass on a thread of its own beside the detector.
     """
 
-    def __init__(self, detector: FaceDetector, pose: PoseEstimator | None, tracker: Sort) -> None:
+    def __init__(self, detector: FaceDetector, pose: PoseEstimator | None, tracker: Sort,
+                 concurrent: bool = True) -> None:
         self.detector, self.pose, self.tracker = detector, pose, tracker
         self._lock = threading.Lock()
         self._closed = False
+        self._tracking = pose if concurrent and isinstance(pose, TrackingPoseEstimator) else None
+        self._ahead = ThreadPoolExecutor(1, thread_name_prefix="pose-track") if self._tracking else None
 
     def process(self, image: np.ndarray) -> FrameView:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -105,8 +116,21 @@ class Perceiver:
 
     def _process(self, image: np.ndarray) -> FrameView:
         h, w = image.shape[:2]
-        faces = self.detector.detect(image)
-        poses = self.pose.estimate(image, faces) if self.pose is not None else []
+        image = image.view()
+        image.flags.writeable = False  # mediapipe then reads the caller's pixels instead of copying them per model
+        tracking: Future[list[BodyPose]] | None = None
+        if self._tracking is not None and self._ahead is not None and self._tracking.track_next():
+            tracking = self._ahead.submit(self._tracking.track, image)
+        try:
+            faces = self.detector.detect(image)
+        except BaseException:
+            if tracking is not None:
+                wait([tracking])  # the pose model is not left running on a frame nobody waits for
+            raise
+        if self._tracking is not None and tracking is not None:
+            poses = self._tracking.estimate(image, faces, tracking.result())
+        else:
+            poses = self.pose.estimate(image, faces) if self.pose is not None else []
         pose_of = match_poses(faces, poses)
         dets = np.array([[*f.box, f.score] for f in faces]).reshape(-1, 5)
         people = []
@@ -124,6 +148,8 @@ class Perceiver:
             if self._closed:
                 return
             self._closed = True
+            if self._ahead is not None:
+                self._ahead.shutdown()
             for part in (self.detector, self.pose):
                 close = getattr(part, "close", None)
                 if close is not None:
