@@ -384,3 +384,20 @@ async def test_the_leader_moves_time_only_when_nothing_is_in_flight_or_held():
     assert await lock.gate(3.0) == 1.5
     lock.peer_lost("F")  # the leader goes on alone
     assert await lock.gate(3.0) == 3.0 and node.commands[-1].to == ()
+
+
+async def test_a_silent_follower_holds_the_clock_and_the_leader_says_so(logs):
+    """Alive but not reporting (stuck, or busy for long): time must not move, and the log must say who it waits for."""
+    from robot_runtime_plugins.bridge.lockstep import Lockstep, Report
+
+    node = FakeNode(Report("L", "l1", 0, None))
+    lock = Lockstep("leader", "L", node, structlog.get_logger(), lambda: 0.0, followers=("F",), timeout_s=0.05,
+                    resend_s=0.01)
+    lock.on_report(Report("F", "f1", -1, None))
+    lock.on_report(Report("F", "f1", 0, 1.0))
+    assert await lock.gate(1.0) == 1.0  # epoch 1 now; F never reports for it
+    for _ in range(20):  # 20 resends of 10 ms: 0.2 s of wall time, four times timeout_s
+        assert await lock.gate(2.0) is None
+    waiting = [r for r in logs if r["event"] == "bridge_lockstep_waiting"]
+    assert waiting and waiting[0]["followers"] == ["F"]
+    assert len(waiting) < 20  # once per timeout_s, not once per round

@@ -123,6 +123,7 @@ class Lockstep:
         self._bases: dict[Pair, int] = {}  # what was sent before the receiver joined: not waited for
         self._last: Command | None = None
         self._stall: tuple[tuple[str, ...], float] | None = None
+        self._waiting: tuple[list[str], float] | None = None  # followers behind this epoch, since when (wall)
         self.timeout_s, self.resend_s = timeout_s, resend_s
         # follower
         self.leader: str | None = None
@@ -251,10 +252,13 @@ class Lockstep:
                 self._resend()
             return None
         self.awaited = set()  # all there once: from now on a lost follower is not waited for
-        if any(r.epoch != self.epoch for r in self.reports.values()):
+        behind = sorted(r.name for r in self.reports.values() if r.epoch != self.epoch)
+        if behind:
+            self._note_waiting(behind)
             if not await self._wait(self.resend_s):
                 self._resend()
             return None
+        self._waiting = None
         parts = [mine, *self.reports.values()]
         self._include(parts)
         flying = self._in_flight(parts)
@@ -273,6 +277,16 @@ class Lockstep:
         t = min(dues)
         self._command("go", t)
         return t
+
+    def _note_waiting(self, behind: list[str]) -> None:
+        """A live follower that does not report holds every clock still: say so once per ``timeout_s`` of it."""
+        now = asyncio.get_running_loop().time()  # wall-clock: how long a follower has been silent
+        if self._waiting is None or self._waiting[0] != behind:
+            self._waiting = (behind, now)
+        elif now - self._waiting[1] > self.timeout_s:
+            self.log.warning("bridge_lockstep_waiting", followers=behind, waited_s=self.timeout_s, epoch=self.epoch,
+                             note="the clock waits for their report (busy, or stuck?)")
+            self._waiting = (behind, now)
 
     async def _wait_in_flight(self, parts: list[Report], flying: list[Pair]) -> None:
         now = asyncio.get_running_loop().time()  # wall-clock: how long a message has been missing
