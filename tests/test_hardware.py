@@ -203,3 +203,59 @@ async def test_voice_with_espeak_speaks_for_the_rendered_duration():
     assert event == "say" and info["engine"] == "espeak-ng" and 0.5 < info["duration_s"] < 3.0
     await clock.advance(info["duration_s"] + 0.01)
     assert task.done() and not voice.speaking
+
+
+class _Ticks:
+    """A plugin backend's microphone written as a plain async-iterator class (no ``aclose``): three blocks."""
+
+    def __init__(self) -> None:
+        self.k = 0
+
+    def __aiter__(self) -> _Ticks:
+        return self
+
+    async def __anext__(self) -> Any:
+        from robot_runtime.hardware.interfaces import AudioBlock
+
+        if self.k == 3:
+            raise StopAsyncIteration
+        self.k += 1
+        return AudioBlock((self.k - 1) * 0.02, np.full((320, 1), self.k, np.int16))
+
+
+async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
+    import dataclasses
+
+    from robot_runtime import hookimpl
+    from robot_runtime.hardware.interfaces import Backend, Devices, Microphone
+
+    class Mic(Microphone):
+        channels = 1
+
+        def blocks(self) -> Any:
+            return _Ticks()
+
+    @dataclasses.dataclass(frozen=True)
+    class TicksConfig:
+        pass
+
+    class Ticks(Backend):
+        name = "ticks"
+        Config = TicksConfig
+
+        async def open(self, config: Any, clock: Any, log: Any) -> Devices:
+            return Devices(microphone=Mic(), finite=True, extra={"name": "ticks"})
+
+    class TicksPlugin:
+        name = "ticks"
+
+        @hookimpl
+        def robot_runtime_backends(self) -> list[type]:
+            return [Ticks]
+
+    async with running([TicksPlugin()], config={"runtime": {"source": "ticks"}, "hardware": {"tts": "off"}},
+                       core=True) as h:
+        await play(h)
+        assert [int(m.samples[0, 0]) for m in h.recorder.of(AUDIO)] == [1, 2, 3]
+        assert [m.reason for m in h.recorder.of(SOURCE_ENDED)] == ["end of ticks"]
+        assert h.runtime.exit_code == 0

@@ -152,7 +152,9 @@ class HardwareModule(Module):
             self.ctx.fail_run(str(e))
         finally:
             for s in streams:  # now, not at garbage collection: their decoders stop before the devices close
-                await s.aclose()  # type: ignore[attr-defined]
+                close = getattr(s, "aclose", None)  # async generators have it; a backend's own iterator may not
+                if close is not None:
+                    await close()
         # the runtime sees source.ended, lets pending decisions complete, then stops
         await self.ctx.publish(SOURCE_ENDED, SourceEnded(reason=reason))
         self.ctx.log.info("source_ended", source=self.source, reason=reason, frames=self.frames,
