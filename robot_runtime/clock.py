@@ -177,11 +177,13 @@ class FakeClock(_ClockBase):
         fut.set_result(None)
 
     def _move_to(self, t: float) -> None:
-        """Set the time to ``t`` and wake the next timer if it is due by then (ties wake one per settle)."""
+        """Move time toward ``t`` but never past the next timer: if that is due by ``t``, it fires, at its own time
+        (ties wake one per settle)."""
         due = self.next_due()
         if due is not None and due <= t:
             self._fire_next()
-        self._now = max(self._now, t)
+        else:
+            self._now = max(self._now, t)
 
     async def settle(self) -> None:
         """Let every runnable task run until the loop has nothing left to do at the current time.
@@ -247,7 +249,7 @@ class FakeClock(_ClockBase):
             if self.gate is not None:
                 t = await self.gate(due)
                 if t is not None:
-                    self._move_to(t if due is None else min(t, due))
+                    self._move_to(t)
                 continue
             if due is None:
                 await self._wait_change()
