@@ -398,6 +398,6 @@ async def test_a_silent_follower_holds_the_clock_and_the_leader_says_so(logs):
     assert await lock.gate(1.0) == 1.0  # epoch 1 now; F never reports for it
     for _ in range(20):  # 20 resends of 10 ms: 0.2 s of wall time, four times timeout_s
         assert await lock.gate(2.0) is None
-    waiting = [r for r in logs if r["event"] == "bridge_lockstep_waiting"]
+    waiting = [r for r in logs if r["event"] == "bridge_lockstep_follower_silent"]
     assert waiting and waiting[0]["followers"] == ["F"]
     assert len(waiting) < 20  # once per timeout_s, not once per round
