@@ -284,8 +284,8 @@ class Lockstep:
         if self._waiting is None or self._waiting[0] != behind:
             self._waiting = (behind, now)
         elif now - self._waiting[1] > self.timeout_s:
-            self.log.warning("bridge_lockstep_follower_silent", followers=behind, waited_s=self.timeout_s, epoch=self.epoch,
-                             note="the clock waits for their report (busy, or stuck?)")
+            self.log.warning("bridge_lockstep_follower_silent", followers=behind, waited_s=self.timeout_s,
+                             epoch=self.epoch, note="the clock waits for their report (busy, or stuck?)")
             self._waiting = (behind, now)
 
     async def _wait_in_flight(self, parts: list[Report], flying: list[Pair]) -> None:
