@@ -215,10 +215,9 @@ def test_vit_kernel_uses_the_checkpoint_face_statistics() -> None:
 
 
 @pytest.mark.parametrize("scores", ["huge", "all very negative"])
-def test_vit_kernel_gives_a_frame_whose_softmax_would_overflow_to_the_face_model(scores: str) -> None:
-    """The kernel exponentiates the scores without the max shift: when a block's softmax denominators leave
-    [1e-30, 1e30] (here inf or 0/0 without the check), that frame comes from FaceViT itself; ordinary frames
-    never do."""
+def test_vit_kernel_softmax_holds_for_extreme_scores(scores: str) -> None:
+    """The kernel's softmax shifts by the maximum: scores whose plain exponentials overflow (x100 weights) or
+    underflow (q . k ~ -700 for every pair) give FaceViT's numbers, finite, rows summing to 1."""
     from robot_runtime_plugins.addressee.models import FrameViT
 
     crops, _ = astronaut_frames(2, seed=10)
@@ -226,29 +225,42 @@ def test_vit_kernel_gives_a_frame_whose_softmax_would_overflow_to_the_face_model
     model = build_named("xae").eval()
     prep = FacePrep()
     kernel = FrameViT(model.face, prep.mean, prep.std)
-    reference, calls = kernel._reference, []
-    kernel._reference = lambda crop: calls.append(1) or reference(crop)  # type: ignore[method-assign]
-    kernel(crops[0])
-    assert calls == []
     qkv, d = model.face.vit.blocks[2].attn.qkv, model.face.vit.embed_dim
     with torch.no_grad():  # in place: the kernel refolds on its own
         if scores == "huge":
             qkv.weight.mul_(100.0)
-        else:  # q . k ~ -700 for every pair: every exponential underflows
+        else:
             qkv.bias[:d].fill_(10.0)
             qkv.bias[d : 2 * d].fill_(-10.0)
-    kernel(crops[0])  # refolds
-    with np.errstate(all="ignore"):
-        assert not torch.isfinite(kernel._forward(crops[0])[0]).all()  # what the unchecked kernel would give
-    calls.clear()
     for crop in crops:
         got, att = kernel(crop)
         with torch.no_grad():
             want, want_att = model.face(prep(crop)[None])
         assert torch.isfinite(got).all()
-        torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(att, want_att[0], atol=1e-6, rtol=0)
-    assert calls == [1, 1]
+        torch.testing.assert_close(att.sum(-1), torch.ones(6), atol=1e-6, rtol=0)
+
+
+def test_without_a_compiler_the_estimator_uses_the_modules(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    """No C compiler (and nothing cached): one warning that says why, and the module path's numbers."""
+    from robot_runtime_plugins.addressee import vit_native
+
+    monkeypatch.setenv("ROBOT_RUNTIME_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler")
+    vit_native.load.cache_clear()
+    try:
+        model = build_named("xae").eval()
+        with pytest.warns(UserWarning, match="no C compiler .'no-such-compiler' not found"):
+            est = OnlineEstimator(model)
+        assert est._kernel is None
+        crops, poses = random_frames(3, seed=4)
+        for c, p in zip(crops, poses):
+            est.add_frame(c, p)
+        np.testing.assert_allclose(est.estimate().probs, estimate_full(model, crops, poses)["probs"], atol=1e-6)
+    finally:
+        vit_native.load.cache_clear()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_fast_path_follows_weights_loaded_after_it_was_built() -> None:

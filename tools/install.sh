@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up everything robot-runtime and its tests need, in ./.venv. Safe to run again: it only adds what is missing.
-#   bash tools/install.sh           # Debian packages (espeak-ng, PortAudio, Chromium) + venv + pinned packages
+#   bash tools/install.sh           # Debian packages (espeak-ng, PortAudio, Chromium, gcc) + venv + pinned packages
 #   NO_APT=1 bash tools/install.sh  # skip the Debian packages (no root); the tests that need them skip
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +11,7 @@ command -v "$PY" >/dev/null || PY=python3
 if [ -z "${NO_APT:-}" ] && command -v apt-get >/dev/null; then
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
   need=()
-  for pkg in espeak-ng libportaudio2 chromium chromium-driver; do
+  for pkg in espeak-ng libportaudio2 chromium chromium-driver gcc libc6-dev; do
     dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
   done
   if [ ${#need[@]} -gt 0 ]; then

@@ -200,66 +200,41 @@ class FaceViT(nn.Module):
         v.train(was)
 
 
-class _Block(NamedTuple):
-    """One ViT block's weights for :class:`FrameViT`, folded (see there), float32."""
-
-    qkv_w: torch.Tensor  # (2D + H (hd + 1), D): q (scaled), k, then per head v and a zero row
-    qkv_b: torch.Tensor  # (2D + H (hd + 1), 1): ... with bias 1 on the zero rows
-    proj_wt: torch.Tensor  # (D + 1, D): W_proj^T over the projection bias
-    fc1_wt: torch.Tensor  # (D, 4D), norm2's affine folded in
-    fc1_b: torch.Tensor
-    fc2_wt: torch.Tensor  # (4D, D)
-    fc2_b: torch.Tensor
-    eps1: float
-    eps2: float
-
-
 class FrameViT:
-    """M1 on one uint8 crop, for online inference: :class:`FaceViT` on ``FacePrep(crop)``, in fewer, larger ops.
+    """M1 on one uint8 crop, for online inference: :class:`FaceViT` on ``FacePrep(crop)`` in one call of the
+    compiled kernel ``vit_frame.c`` (built by :mod:`.vit_native`; its header says how it computes).
 
-    Why: at 145 tokens x 42 dims a frame's cost is the attention's 6 x 145 x 145 exponentials per block, GEMMs too
-    small to run near the core's peak, and the count of operations. The arithmetic is the same, rounding aside
-    (checked here at construction, and against the modules in the tests):
-
-    * the normalisation ``(u / 255 - mean) / std`` and the stride-4 patch convolution are one (144, 48) x (48, 42)
-      matmul on the raw pixels, whose bias carries the positional embedding; the CLS row is a constant;
-    * every LayerNorm's affine is folded into the linear layer after it, the attention scale (times log2 e: the
-      exponential is exp2, the faster) into W_q;
-    * attention runs transposed (``qkv^T = W h^T``), so the score and the value products are plain batched GEMMs;
-      each head's values get a row of ones, so the value GEMM also yields the softmax denominators, and the
-      scores are exponentiated without the max shift (shift-invariance: the same softmax). That is safe while
-      every denominator lies in [1e-30, 1e30] (no overflow, no precision lost to underflow); the kernel checks
-      them once per frame and, should one fall outside, gives that frame to :class:`FaceViT` instead;
-    * the last block computes the CLS query only (as :class:`FaceViT`) with a true softmax: its row is the
-      returned attention.
+    Why: at 145 tokens x 42 dims a frame is ~90 operations too small for torch to run near the core's speed
+    (5 ms through this class's earlier torch version, 9 ms through the modules); the kernel does the same
+    arithmetic in ~2 ms. What it needs from the model is folded here, in float64 and rounded once: every
+    LayerNorm's affine into the linear layer after it, the input normalisation ``(u / 255 - mean) / std`` and the
+    positional embedding into the patch embedding, the attention scale times log2(e) into W_q (the kernel's
+    softmax is exp2-based, with the max shift). Checked at construction against :class:`FaceViT`, and frame by
+    frame in the tests. Raises :class:`~.vit_native.NativeUnavailable` (a RuntimeError) where the kernel cannot
+    run; the caller then uses the modules.
 
     The folded weights are rebuilt whenever a weight changes in place (version counters: ``load_state_dict``, an
     optimiser step); parameters replaced by new objects are taken up by :meth:`refresh` (the online estimator calls
-    it at each reset). Buffers are reused from frame to frame: not thread-safe, like the estimator that owns it.
+    it at each reset). The kernel's scratch memory is this object's: not thread-safe, like the estimator that owns it.
     """
-
-    DENOMINATORS = (1e-30, 1e30)
 
     def __init__(
         self, face: FaceViT, mean: torch.Tensor | tuple[float, ...], std: torch.Tensor | tuple[float, ...]
     ) -> None:
+        from .vit_native import load
+
         v = face.vit
         _check_plain_vit(v)
         self.face = face
         self.mean = torch.as_tensor(mean, dtype=torch.float64).reshape(3)
         self.std = torch.as_tensor(std, dtype=torch.float64).reshape(3)
         a = v.blocks[0].attn
-        self.heads, self.head_dim, self.dim = a.num_heads, a.head_dim, v.embed_dim
-        self.scale = float(a.scale)
-        self.tokens = N = 1 + GRID * GRID
-        H, hd, D = self.heads, self.head_dim, self.dim
-        self._x = torch.empty(N, D)  # token 0: CLS, then the patches
-        self._scores = torch.empty(H, N, N)
-        self._o = torch.ones(D + 1, N)  # attention output^T; the ones row brings the projection bias into its GEMM
-        self._av = torch.empty(len(v.blocks) - 1, H, hd + 1, N)  # per block (values @ weights)^T, denominators last
-        # numpy views for the normalisation by the denominators: a broadcast division numpy does in half torch's time
-        self._av_np, self._o_np = self._av.numpy(), self._o.numpy()[:D].reshape(H, hd, N)
-        self._params: tuple[nn.Parameter, ...] = ()
+        self.heads, self.dim, self.tokens = a.num_heads, v.embed_dim, 1 + GRID * GRID
+        self.lib = load(self.dim, self.heads, v.blocks[0].mlp.fc1.out_features, v.head.out_features, len(v.blocks))
+        self._params = np.zeros(self.lib.param_floats, np.float32)
+        self._scratch = np.zeros(self.lib.scratch_floats, np.float32)  # pad columns must start (and stay) 0
+        self._addr = (self._params.ctypes.data, self._scratch.ctypes.data)
+        self._weights: tuple[nn.Parameter, ...] = ()
         self._key: list[int] = []
         self.refresh()
         self._check_against()
@@ -267,116 +242,79 @@ class FrameViT:
     @torch.no_grad()
     def refresh(self) -> None:
         """Take the face model's parameters again: needed only after some were replaced rather than updated in
-        place (in-place updates move their version counters, and the kernel refolds). Refolds (~4 ms) only if
+        place (in-place updates move their version counters, and the kernel refolds). Refolds (~2 ms) only if
         something changed: the estimator calls this at every utterance start, on the event loop."""
-        params, old = tuple(self.face.vit.parameters()), self._params
+        params, old = tuple(self.face.vit.parameters()), self._weights
         if len(params) != len(old) or any(p is not q for p, q in zip(params, old)) or self._key != self._versions():
-            self._params = params
+            self._weights = params
             self._fold()
 
     def _versions(self) -> list[int]:
-        return [p._version for p in self._params]
+        return [p._version for p in self._weights]
 
     @torch.no_grad()
     def _fold(self) -> None:
-        """Fold in float64, round once to float32."""
-        v, H, hd, D = self.face.vit, self.heads, self.head_dim, self.dim
+        """Write the kernel's parameter block (layout: the header of vit_frame.c)."""
+        v, D = self.face.vit, self.dim
 
         def f64(t: torch.Tensor) -> torch.Tensor:
             return t.detach().to(torch.float64)
-
-        def f32(t: torch.Tensor) -> torch.Tensor:
-            return t.to(torch.float32).contiguous()
 
         def fold_norm(norm: nn.LayerNorm, lin: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
             w = f64(lin.weight)
             return w * f64(norm.weight), w @ f64(norm.bias) + f64(lin.bias)
 
-        self.blocks = []
-        for i, blk in enumerate(v.blocks):
-            w, b = fold_norm(blk.norm1, blk.attn.qkv)
-            q_scale = self.scale * (math.log2(math.e) if i < len(v.blocks) - 1 else 1.0)  # exp2 there, softmax here
-            w[:D] *= q_scale
-            b[:D] *= q_scale
-            wv = torch.zeros(H, hd + 1, D, dtype=torch.float64)
-            bv = torch.zeros(H, hd + 1, dtype=torch.float64)
-            wv[:, :hd], bv[:, :hd], bv[:, hd] = w[2 * D :].view(H, hd, D), b[2 * D :].view(H, hd), 1.0
-            w1, b1 = fold_norm(blk.norm2, blk.mlp.fc1)
-            self.blocks.append(_Block(
-                qkv_w=f32(torch.cat((w[: 2 * D], wv.view(-1, D)))),
-                qkv_b=f32(torch.cat((b[: 2 * D], bv.view(-1)))[:, None]),
-                proj_wt=f32(torch.cat((f64(blk.attn.proj.weight).t(), f64(blk.attn.proj.bias)[None]))),
-                fc1_wt=f32(w1.t()), fc1_b=f32(b1),
-                fc2_wt=f32(f64(blk.mlp.fc2.weight).t()), fc2_b=f32(f64(blk.mlp.fc2.bias)),
-                eps1=blk.norm1.eps, eps2=blk.norm2.eps,
-            ))
-        w, b = fold_norm(v.norm, v.head)
-        self.head = (f32(b), f32(w.t()), v.norm.eps)
         pe = v.patch_embed.proj
         w, b, pos, cls = (f64(t) for t in (pe.weight, pe.bias, v.pos_embed, v.cls_token))
         w = w / (255.0 * self.std.view(1, 3, 1, 1))  # (D, 3, 4, 4) on raw 0..255 pixels
         b = b - (w * (255.0 * self.mean).view(1, 3, 1, 1)).sum((1, 2, 3))
-        # pixel order of a patch row: (i, j, c), as the crop's memory lays them out
-        self.patch_w = f32(w.permute(2, 3, 1, 0).reshape(PATCH * PATCH * 3, D))
-        self.patch_b = f32(b + pos[0, 1:])  # (144, D)
-        self.cls_row = f32(cls[0, 0] + pos[0, 0])
+        x_init = torch.zeros(D, _PADDED_TOKENS, dtype=torch.float64)
+        x_init[:, 0] = cls[0, 0] + pos[0, 0]
+        x_init[:, 1 : self.tokens] = (b + pos[0, 1:]).t()
+        parts = [w.permute(0, 2, 3, 1).reshape(D, -1), x_init]  # a patch's pixels in (row, column, channel) order
+        q_scale = float(v.blocks[0].attn.scale) * math.log2(math.e)
+        for blk in v.blocks:
+            w, b = fold_norm(blk.norm1, blk.attn.qkv)
+            w[:D] *= q_scale
+            b[:D] *= q_scale
+            w1, b1 = fold_norm(blk.norm2, blk.mlp.fc1)
+            parts += [w, b, f64(blk.attn.proj.weight), f64(blk.attn.proj.bias), w1, b1, f64(blk.mlp.fc2.weight),
+                      f64(blk.mlp.fc2.bias), torch.tensor([blk.norm1.eps, blk.norm2.eps], dtype=torch.float64)]
+        w, b = fold_norm(v.norm, v.head)
+        parts += [w, b, torch.tensor([v.norm.eps], dtype=torch.float64)]
+        flat = torch.cat([p.reshape(-1) for p in parts])
+        if flat.numel() != self._params.size:
+            raise RuntimeError(f"ViT kernel layout: {flat.numel()} parameters packed, the kernel takes "
+                               f"{self._params.size}")
+        self._params[:] = flat.numpy()
         self._key = self._versions()
 
-    @torch.inference_mode()
     def __call__(self, crop: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """(50, 50, 3) RGB crop, 0..255 (uint8, as FacePrep takes it) -> ((1, face_out) embedding, (heads, 145)
         the last block's CLS attention). Inference only: dropout is off."""
         if self._key != self._versions():
             self._fold()
-        with np.errstate(all="ignore"):  # a frame out of range goes to _reference below, without warnings
-            out = self._forward(crop)
-        lo, hi = torch.aminmax(self._av[:, :, self.head_dim])
-        if not (self.DENOMINATORS[0] <= float(lo) and float(hi) <= self.DENOMINATORS[1]):  # NaN fails too
-            return self._reference(crop)
-        return out
+        a = np.ascontiguousarray(crop, dtype=np.uint8)
+        if a.shape != (CROP, CROP, 3):
+            raise ValueError(f"face crops must be ({CROP}, {CROP}, 3) RGB, got {a.shape}")
+        emb = np.empty((1, self.face.out_dim), np.float32)
+        att = np.empty((self.heads, self.tokens), np.float32)
+        self.lib.frame(*self._addr, a.ctypes.data, emb.ctypes.data, att.ctypes.data)
+        return torch.from_numpy(emb), torch.from_numpy(att)
 
     def _reference(self, crop: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """:class:`FaceViT` (in eval mode) on ``FacePrep(crop)``: the construction check and the fallback."""
+        """:class:`FaceViT` (in eval mode) on ``FacePrep(crop)``: the construction check."""
         x = torch.from_numpy(np.ascontiguousarray(crop)).to(torch.float32).div(255.0).movedim(-1, -3)
         x = (x - self.mean.view(3, 1, 1).float()) / self.std.view(3, 1, 1).float()
         was = self.face.training
         self.face.eval()
         try:
-            emb, att = self.face(x[None])
+            with torch.no_grad():
+                emb, att = self.face(x[None])
         finally:
             self.face.train(was)
         return emb, att[0]
 
-    def _forward(self, crop: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        H, hd, N, D = self.heads, self.head_dim, self.tokens, self.dim
-        g = GRID * PATCH
-        pix = np.ascontiguousarray(crop[:g, :g].reshape(GRID, PATCH, GRID, PATCH, 3).transpose(0, 2, 1, 3, 4))
-        x, s, o = self._x, self._scores, self._o
-        x[0] = self.cls_row
-        torch.addmm(self.patch_b, torch.from_numpy(pix.reshape(GRID * GRID, -1).astype(np.float32)), self.patch_w,
-                    out=x[1:])
-        for blk, av, av_np in zip(self.blocks[:-1], self._av, self._av_np):
-            qkv = torch.addmm(blk.qkv_b, blk.qkv_w, _norm(x, blk.eps1).t())
-            # s = exp(k q^T) (transposed: the value GEMM is fastest so), as 2^(k q^T log2 e): exp2 is the faster
-            torch.bmm(qkv[D : 2 * D].view(H, hd, N).transpose(1, 2), qkv[:D].view(H, hd, N), out=s).exp2_()
-            torch.bmm(qkv[2 * D :].view(H, hd + 1, N), s, out=av)  # row hd: the denominators
-            np.divide(av_np[:, :hd], av_np[:, hd:], out=self._o_np)  # o[:D]: the attention output^T
-            x = torch.addmm(x, o.t(), blk.proj_wt)
-            h = F.gelu(torch.addmm(blk.fc1_b, _norm(x, blk.eps2), blk.fc1_wt))
-            x = torch.addmm(x, h, blk.fc2_wt).add_(blk.fc2_b)
-        blk = self.blocks[-1]
-        h = _norm(x, blk.eps1)
-        kv = torch.addmm(blk.qkv_b[D:], blk.qkv_w[D:], h.t())  # (D + H (hd + 1), N)
-        q = torch.addmm(blk.qkv_b[:D, 0], h[:1], blk.qkv_w[:D].t())  # the CLS query, (1, D)
-        w = torch.bmm(q.view(H, 1, hd), kv[:D].view(H, hd, N)).softmax(-1)  # (H, 1, N): the real attention row
-        c = torch.bmm(kv[D:].view(H, hd + 1, N)[:, :hd], w.transpose(1, 2)).view(1, D)
-        c = torch.addmm(x[:1], c, blk.proj_wt[:D]).add_(blk.proj_wt[D])
-        h = F.gelu(torch.addmm(blk.fc1_b, _norm(c, blk.eps2), blk.fc1_wt))
-        c = torch.addmm(c, h, blk.fc2_wt).add_(blk.fc2_b)
-        head_b, head_wt, eps = self.head
-        return torch.addmm(head_b, _norm(c, eps), head_wt), w[:, 0]
-
-    @torch.no_grad()
     def _check_against(self) -> None:
         crop = np.random.default_rng(0).integers(0, 256, (CROP, CROP, 3), dtype=np.uint8)
         ref, ref_att = self._reference(crop)
@@ -385,10 +323,7 @@ class FrameViT:
             raise RuntimeError("the online ViT kernel does not reproduce FaceViT: timm changed")
 
 
-def _norm(x: torch.Tensor, eps: float) -> torch.Tensor:
-    """LayerNorm over the last dimension without affine (folded into the next layer); the aten op directly,
-    ~10 us a call less than ``F.layer_norm`` at (145, 42)."""
-    return torch.native_layer_norm(x, x.shape[-1:], None, None, eps)[0]
+_PADDED_TOKENS = 152  # vit_frame.c's NP: 145 tokens padded to whole 8-float vectors
 
 
 def _check_plain_vit(v: nn.Module) -> None:

@@ -14,11 +14,10 @@ Saliency: the map of the frame that weighed most (highest c_t) or, without frame
 ViT: its last-block CLS attention, kept from that frame's own forward pass. CNN: Grad-CAM on the last convolution
 for the estimated class, replayed from the cached GRU state just before that frame.
 
-Speed (``tools/bench/bench_xae.py``): a ViT frame goes through :class:`~.models.FrameViT` (the face model's
-arithmetic with the LayerNorms, the attention scale and the normalisation folded into the weights and the softmax
-in two GEMMs and one exponential; what is left is mostly the exponentials and small GEMMs themselves) and the
-small layers run on numpy vectors; the module path (``model.embed`` and the temporal modules) remains for the CNN face,
-for a model in training mode, and as the reference the tests compare the fast path with.
+Speed (``tools/bench/bench_xae.py``): a ViT frame goes through :class:`~.models.FrameViT` (the face model in one
+call of a small compiled kernel, ``vit_frame.c``) and the small layers run on numpy vectors; the module path
+(``model.embed`` and the temporal modules) remains for the CNN face, for a model in training mode, where the kernel
+cannot be built (no C compiler, no AVX2), and as the reference the tests compare the fast path with.
 """
 
 from __future__ import annotations

@@ -7,10 +7,8 @@ against recomputing the whole utterance through the network at 10, 50 and 150 fr
 (its new frame plus the readout) against running the 150 frames through ``model.forward``, both measured here.
 ``module_path_frame_ms_p50`` is the same estimator without its ViT kernel (``model.embed`` through timm's blocks,
 the previous implementation), fed the same frames alternately with the fast one so both see the same machine load;
-``speedup`` is their ratio. ``vit_ops_floor_ms`` (ViT networks) is what the kernel's heavy operations alone cost on
-this core: one frame's five full blocks, their GEMMs, exponentials, GELUs and LayerNorms as bare torch calls on
-ready inputs (no patch embedding, no CLS-only last block, no glue). Where it is above 3 ms, trimming the rest of the
-kernel cannot bring ``frame_ms_p50`` under the 3 ms target: that takes faster operations. The ``*_cpu_*`` figures
+``speedup`` is their ratio. ``vit_kernel_ms_p50`` (ViT networks) is the compiled face kernel (``FrameViT``) alone on
+the same crops: the rest of ``frame_ms_p50`` is the pose MLP, the fusion, K/V and the GRU step. The ``*_cpu_*`` figures
 are this thread's CPU time (``time.thread_time``): on a shared, loaded machine the wall-clock figures include time
 the thread waited for a core. The weights are random (timings do not depend on them). The last line is a JSON
 object.
@@ -25,7 +23,6 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from robot_runtime_plugins.addressee.explain import sentence, verbal_cue
 from robot_runtime_plugins.addressee.models import FrameViT, build_named, count_parameters
@@ -49,24 +46,13 @@ def matmul_gflops() -> float:
     return 2 * 512**3 / (min(ms(lambda: a @ b, 20)) / 1e3) / 1e9
 
 
-def vit_ops_floor(kernel: FrameViT, reps: int) -> list[float]:
-    """One frame's full ViT blocks as bare torch operations, shapes as in :class:`FrameViT`."""
-    H, hd, N, D = kernel.heads, kernel.head_dim, kernel.tokens, kernel.dim
-    x, s, av = torch.randn(N, D), torch.empty(H, N, N), torch.empty(H, hd + 1, N)
-    o = torch.randn(N, D + 1)
-    blocks = kernel.blocks[:-1]
-
-    def frame() -> None:
-        for b in blocks:
-            qkv = torch.addmm(b.qkv_b, b.qkv_w, torch.native_layer_norm(x, (D,), None, None, b.eps1)[0].t())
-            torch.bmm(qkv[D : 2 * D].view(H, hd, N).transpose(1, 2), qkv[:D].view(H, hd, N), out=s).exp2_()
-            torch.bmm(qkv[2 * D :].view(H, hd + 1, N), s, out=av)
-            y = torch.addmm(x, o, b.proj_wt)
-            h = F.gelu(torch.addmm(b.fc1_b, torch.native_layer_norm(y, (D,), None, None, b.eps2)[0], b.fc1_wt))
-            torch.addmm(y, h, b.fc2_wt)
-
-    frame()
-    return ms(frame, reps)
+def kernel_ms(kernel: FrameViT, crops: np.ndarray) -> list[float]:
+    out = []
+    for c in crops:
+        t = time.perf_counter()
+        kernel(c)
+        out.append((time.perf_counter() - t) * 1e3)
+    return out
 
 
 def main() -> int:
@@ -112,7 +98,7 @@ def main() -> int:
     for n in (10, 50, a.frames):
         recompute[n] = float(np.median(ms(lambda n=n: estimate_full(model, crops[:n], poses[:n]), a.reps)))
 
-    floor50 = None if online._kernel is None else float(np.median(vit_ops_floor(online._kernel, 20 * a.reps)))
+    kernel50 = None if online._kernel is None else float(np.median(kernel_ms(online._kernel, crops)))
 
     f50, fin50 = float(np.median(frame_ms)), float(np.median(final_ms))
     ref50 = float(np.median(wall["reference"]))
@@ -126,8 +112,8 @@ def main() -> int:
     print(f"  CPU time p50 {c50:.2f} ms; module path (previous implementation), same frames alternately: "
           f"p50 {ref50:.2f} ms wall, {cref50:.2f} ms CPU: x{ref50 / f50:.2f} wall, x{cref50 / c50:.2f} CPU; "
           f"probabilities equal to {gap:.1e}")
-    if floor50 is not None:
-        print(f"  the ViT blocks' heavy torch operations alone (GEMMs, exp, GELU, LayerNorm): p50 {floor50:.2f} ms")
+    if kernel50 is not None:
+        print(f"  of which the compiled ViT kernel alone: p50 {kernel50:.2f} ms")
     print(f"estimate at {a.frames} frames (readout, saliency, cue, sentence): p50 {fin50:.3f} ms")
     for n, v in recompute.items():
         print(f"recompute {n:>3} frames through forward: {v:.1f} ms")
@@ -140,7 +126,7 @@ def main() -> int:
         f"recompute_ms_{a.frames}": round(recompute[a.frames], 2), f"ratio_{a.frames}": round(ratio, 1),
         "cpu_matmul_gflops": round(gflops, 1), "frame_cpu_ms_p50": round(c50, 3),
         "module_path_frame_ms_p50": round(ref50, 3), "module_path_frame_cpu_ms_p50": round(cref50, 3),
-        "vit_ops_floor_ms": None if floor50 is None else round(floor50, 3),
+        "vit_kernel_ms_p50": None if kernel50 is None else round(kernel50, 3),
         "speedup": round(ref50 / f50, 2), "speedup_cpu": round(cref50 / c50, 2), "paths_prob_gap": gap,
         "loadavg_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }))
