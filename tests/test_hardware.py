@@ -259,3 +259,55 @@ async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
         assert [int(m.samples[0, 0]) for m in h.recorder.of(AUDIO)] == [1, 2, 3]
         assert [m.reason for m in h.recorder.of(SOURCE_ENDED)] == ["end of ticks"]
         assert h.runtime.exit_code == 0
+
+
+async def test_a_run_stopped_before_the_first_items_closes_every_stream():
+    # The timeline asks every stream for its first item at once; stopped meanwhile, each stream still gets closed.
+    import dataclasses
+
+    from robot_runtime import hookimpl
+    from robot_runtime.hardware.interfaces import Backend, Camera, Devices, Microphone
+
+    closed: list[str] = []
+    never = asyncio.Event()
+
+    async def stalled(name: str) -> Any:
+        try:
+            await never.wait()
+            yield None
+        finally:
+            closed.append(name)
+
+    class Mic(Microphone):
+        channels = 1
+
+        def blocks(self) -> Any:
+            return stalled("microphone")
+
+    class Cam(Camera):
+        def images(self) -> Any:
+            return stalled("camera")
+
+    @dataclasses.dataclass(frozen=True)
+    class StallConfig:
+        pass
+
+    class Stall(Backend):
+        name = "stall"
+        Config = StallConfig
+
+        async def open(self, config: Any, clock: Any, log: Any) -> Devices:
+            return Devices(camera=Cam(), microphone=Mic(), finite=True, extra={"name": "stall"})
+
+    class StallPlugin:
+        name = "stall"
+
+        @hookimpl
+        def robot_runtime_backends(self) -> list[type]:
+            return [Stall]
+
+    async with running([StallPlugin()], config={"runtime": {"source": "stall"}, "hardware": {"tts": "off"}},
+                       core=True) as h:
+        await h.settle()
+        assert closed == []
+    assert sorted(closed) == ["camera", "microphone"]

@@ -9,7 +9,7 @@ import pytest
 import soundfile as sf
 
 from robot_runtime.errors import UserError
-from robot_runtime.hardware.media import MediaError, load_audio, open_video, read_audio
+from robot_runtime.hardware.media import AudioStream, MediaError, load_audio, open_video, read_audio
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata"
 CLIP = DATA / "video" / "face_recognition_short_hamilton_clip.mp4"
@@ -52,6 +52,20 @@ def test_video_audio_track_is_10_s_at_16k():
     assert a.duration == pytest.approx(10.0, abs=0.02)
     assert a.start == pytest.approx(0.0, abs=0.01)
     assert np.abs(a.samples).max() > 1000  # a man speaking, not silence
+
+
+@needs_data
+@pytest.mark.parametrize("chunk_s", [0.05, 0.5, 3.0])
+def test_streamed_audio_is_the_whole_track_resampled_at_once(chunk_s: float):
+    # The file source resamples chunk by chunk while it plays; whatever the chunk size, the samples are those of one
+    # call on the whole track.
+    whole = read_audio(CLIP).samples
+    stream = AudioStream(CLIP)
+    chunks = list(stream.chunks(chunk_s))
+    assert len(chunks) >= 10 / chunk_s / 2  # really in pieces
+    streamed = np.concatenate(chunks)
+    assert streamed.dtype == np.int16 and streamed.shape == whole.shape == (160125, 2)
+    assert np.array_equal(streamed, whole)
 
 
 @needs_data

@@ -1,7 +1,7 @@
 """Reading media files: audio at 16 kHz int16 and video as timestamped RGB frames, on one timeline.
 
 Audio goes through soundfile for WAV/FLAC/OGG (exact, fast) and through PyAV (FFmpeg) for everything else,
-including the audio track of a video. Resampling is polyphase (``scipy.signal.resample_poly``), so a 44.1 kHz file
+including the audio track of a video. Resampling is libsoxr's (``soxr``, very high quality), so a 44.1 kHz file
 keeps its duration and has no aliasing. Video goes through PyAV, which on these machines decodes faster than
 ``cv2.VideoCapture`` and gives real presentation times, so audio and video of one file share a timeline.
 
@@ -10,9 +10,10 @@ Every failure is a :class:`MediaError` whose message is one line naming the file
 
 from __future__ import annotations
 
+import ctypes
 import functools
-import math
 import os
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,27 +49,18 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
-@functools.lru_cache(maxsize=8)
-def _lowpass(up: int, down: int) -> np.ndarray:
-    """The anti-aliasing filter ``resample_poly`` designs by default (Kaiser, beta 5), designed once per ratio."""
-    from scipy.signal import firwin
-
-    m = max(up, down)
-    return firwin(2 * 10 * m + 1, 1.0 / m, window=("kaiser", 5.0)).astype(np.float32)
-
-
-def _poly(x: np.ndarray, up: int, down: int) -> np.ndarray:
-    from scipy.signal import resample_poly
-
-    return resample_poly(x, up, down, axis=0, window=_lowpass(up, down).copy())  # it scales its window in place
+QUALITY = "VHQ"  # libsoxr's very high quality: passband flat to 95 % of Nyquist, stopband below -170 dB
 
 
 def resample(x: np.ndarray, rate_in: int, rate_out: int = RATE) -> np.ndarray:
-    """Polyphase resampling of float audio ``(n, channels)`` along time."""
+    """Resampling of float audio ``(n, channels)`` along time, with libsoxr (``soxr``): band-limited, so a 44.1 kHz
+    file keeps its duration and has no aliasing, and about twice as fast as a polyphase filter in scipy. The same
+    samples as :class:`AudioStream`'s chunk-by-chunk resampling of the same signal."""
     if rate_in == rate_out or len(x) == 0:
         return x
-    g = math.gcd(int(rate_in), int(rate_out))
-    return _poly(x, rate_out // g, rate_in // g).astype(np.float32)
+    import soxr
+
+    return soxr.resample(np.ascontiguousarray(x, np.float32), rate_in, rate_out, quality=QUALITY)
 
 
 def to_int16(x: np.ndarray) -> np.ndarray:
@@ -93,6 +85,8 @@ def _read_soundfile(path: Path) -> tuple[np.ndarray, int] | None:
 
 def _frame_to_float(frame: object, channels: int) -> np.ndarray:
     """A decoded audio frame as float32 ``(n, channels)`` in [-1, 1], whatever its sample format."""
+    if frame.format.name in ("fltp", "flt"):  # type: ignore[attr-defined]  # what AAC, MP3, Opus, Vorbis decode to
+        return _float_planes(frame, channels)
     x = frame.to_ndarray()  # type: ignore[attr-defined]  # planar: (channels, n); packed: (1, n * channels)
     x = x.T if frame.format.is_planar else x.reshape(-1, channels)  # type: ignore[attr-defined]
     if x.dtype.kind == "f":
@@ -100,6 +94,17 @@ def _frame_to_float(frame: object, channels: int) -> np.ndarray:
     if x.dtype == np.uint8:
         return (x.astype(np.float32) - 128.0) / 128.0
     return x.astype(np.float32) / float(np.iinfo(x.dtype).max)
+
+
+def _float_planes(frame: Any, channels: int) -> np.ndarray:
+    """A float frame's samples read straight from its planes: a third of the cost of ``to_ndarray`` + transpose."""
+    n = frame.samples
+    if not frame.format.is_planar:
+        return np.frombuffer(frame.planes[0], np.float32, n * channels).reshape(n, channels)
+    out = np.empty((n, channels), np.float32)
+    for c, plane in enumerate(frame.planes[:channels]):
+        out[:, c] = np.frombuffer(plane, np.float32, n)
+    return out
 
 
 def _read_av(path: Path) -> tuple[np.ndarray, int, float]:
@@ -167,6 +172,36 @@ def load_audio(path: str | os.PathLike[str], rate: int = RATE) -> np.ndarray:
 
 
 # -- video ------------------------------------------------------------------------------------------------------------
+@functools.cache
+def keep_freed_frame_memory() -> None:
+    """Let glibc keep freed frame buffers for the next frames instead of handing them back to the kernel.
+
+    A decoded RGB frame is a block of 0.7 MB (VGA; 6 MB at 1080p), a dozen of them alive at once (read ahead, on
+    the bus). glibc's defaults return such blocks to the kernel as they are freed, so each new frame faults its pages
+    back in, zeroed: a fifth of the decoding thread's time on the test clip. Blocks up to 16 MB now come from the
+    heap, and up to 128 MB of freed heap stays mapped for reuse. Process-wide, once; other C libraries do nothing.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc (musl has it as a no-op; others may lack it)
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    mallopt(m_mmap_threshold, 16 << 20)
+    mallopt(m_trim_threshold, 128 << 20)
+
+
+def _only(stream: Any) -> None:
+    """Let the demuxer skip every other stream's packets instead of handing them over to be dropped."""
+    import av.stream
+
+    discard = getattr(av.stream, "Discard", None)  # not in every PyAV version
+    for other in stream.container.streams if discard is not None else ():
+        if other is not stream:
+            other.discard = discard.all
+
+
 class VideoReader:
     """Frames of a video file as ``(time, rgb)``: time in seconds on the file's timeline (the container start is 0),
     the same timeline :func:`read_audio` uses for the file's own audio track.
@@ -180,6 +215,7 @@ class VideoReader:
 
         self.path = Path(path)
         _check_exists(self.path)
+        keep_freed_frame_memory()
         self._threads = threads
         self._strict = strict  # a file with fewer frames than its index promises is an error
         container, decoder, first = self._open()
@@ -205,6 +241,7 @@ class VideoReader:
             if not container.streams.video:
                 raise MediaError(f"{self.path}: has no video track")
             stream = container.streams.video[0]
+            _only(stream)
             if self._threads:
                 stream.thread_type = "FRAME"  # whole-frame threading: the fastest for a file read start to end
             decoder = container.decode(stream)
@@ -241,7 +278,7 @@ class VideoReader:
             try:
                 while frame is not None:
                     t = float(frame.time) - self.origin if frame.time is not None else n / self.fps
-                    yield max(0.0, t), frame.to_ndarray(format="rgb24")
+                    yield max(0.0, t), frame.to_ndarray(format="rgb24", threads=1)
                     n += 1
                     frame = next(decoder, None)
             except av.error.FFmpegError as e:
@@ -260,50 +297,11 @@ def open_video(path: str | os.PathLike[str]) -> VideoReader:
     return VideoReader(path)
 
 
-class _ChunkedResampler:
-    """Polyphase resampling of a stream, chunk by chunk, giving the same samples as one :func:`resample` call on
-    the whole signal: each chunk is filtered with ``pad`` input samples of context each side, and chunk borders fall
-    on multiples of ``down`` input samples, so output samples line up exactly."""
-
-    def __init__(self, rate_in: int, rate_out: int, channels: int, chunk_s: float = 0.5) -> None:
-        g = math.gcd(int(rate_in), int(rate_out))
-        self.up, self.down = rate_out // g, rate_in // g
-        half = 10 * max(self.up, self.down) / self.up  # the filter's half-length, in input samples
-        self.pad = int(math.ceil((half + 1) / self.down)) * self.down
-        self.step = max(1, int(rate_in * chunk_s) // self.down) * self.down
-        self.parts: list[np.ndarray] = [np.zeros((self.pad, channels), np.float32)]  # silence before, as resample
-        self.have = self.pad
-
-    def _emit(self, final: bool) -> Iterator[np.ndarray]:
-        need = 2 * self.pad + self.step
-        if self.have < need and not (final and self.have > self.pad):
-            return
-        buf = np.concatenate(self.parts)
-        while len(buf) >= need or (final and len(buf) > self.pad):
-            take = self.step if len(buf) >= need else len(buf) - self.pad
-            seg = buf[: self.pad + take + self.pad]
-            if len(seg) < self.pad + take + self.pad:  # the end: silence after, as resample assumes
-                seg = np.concatenate([seg, np.zeros((self.pad + take + self.pad - len(seg), seg.shape[1]), np.float32)])
-            y = _poly(seg, self.up, self.down)
-            lo = self.pad * self.up // self.down
-            yield to_int16(y[lo:lo + -(-take * self.up // self.down)])  # ceil, as resample_poly sizes its output
-            buf = buf[take:]
-        self.parts, self.have = [buf], len(buf)
-
-    def feed(self, x: np.ndarray) -> Iterator[np.ndarray]:
-        self.parts.append(x)
-        self.have += len(x)
-        yield from self._emit(final=False)
-
-    def flush(self) -> Iterator[np.ndarray]:
-        yield from self._emit(final=True)
-
-
 class AudioStream:
     """Audio decoded while it is read, for sources that play a file start to end (any length, little memory).
 
-    FFmpeg decodes; resampling to ``rate`` Hz is the same polyphase filter as :func:`read_audio`, applied chunk by
-    chunk. Channels are kept. Opening decodes the first packet, so a file without audio fails here, not mid-run.
+    FFmpeg decodes; resampling to ``rate`` Hz gives the same samples as :func:`read_audio`, chunk by chunk. Channels
+    are kept. Opening decodes the first packet, so a file without audio fails here, not mid-run.
     """
 
     def __init__(self, path: str | os.PathLike[str], rate: int = RATE) -> None:
@@ -319,6 +317,7 @@ class AudioStream:
             if not self._container.streams.audio:
                 raise NoAudioTrack(f"{self.path}: has no audio track")
             stream = self._container.streams.audio[0]
+            _only(stream)
             self.channels = stream.codec_context.channels or 1
             self.source_rate = int(stream.codec_context.sample_rate or stream.rate)
             self._decoder = self._container.decode(stream)
@@ -334,23 +333,33 @@ class AudioStream:
             self._container.close()
             raise
 
-    def chunks(self) -> Iterator[np.ndarray]:
-        """int16 ``(n, channels)`` arrays of varying length, in order; iterate once."""
+    def chunks(self, chunk_s: float = 0.5) -> Iterator[np.ndarray]:
+        """int16 ``(n, channels)`` arrays of about ``chunk_s`` seconds (the resampler's delay makes them vary), in
+        order; iterate once. Decoded frames (AAC: 1024 samples) gather in an FFmpeg FIFO and are converted and
+        resampled ``chunk_s`` at a time: per-frame conversion costs more than the decoding."""
         import av
 
-        same = self.source_rate == self.rate
-        rs = None if same else _ChunkedResampler(self.source_rate, self.rate, self.channels)
+        rs = None
+        if self.source_rate != self.rate:
+            import soxr  # streaming: the same samples as one `resample` call on the whole signal
+
+            rs = soxr.ResampleStream(self.source_rate, self.rate, self.channels, dtype="float32", quality=QUALITY)
+        fifo = av.AudioFifo()
+        step = max(1, int(self.source_rate * chunk_s))
         frame = self._first
         try:
             while frame is not None:
-                x = _frame_to_float(frame, self.channels)
-                if rs is None:
-                    yield to_int16(x)
-                else:
-                    yield from rs.feed(x)
+                frame.pts = None  # the FIFO would check pts continuity; times here count samples from `start`
+                fifo.write(frame)
+                if fifo.samples >= step:
+                    x = _frame_to_float(fifo.read(), self.channels)
+                    yield to_int16(x if rs is None else rs.resample_chunk(x))
                 frame = next(self._decoder, None)
+            x = _frame_to_float(fifo.read(), self.channels) if fifo.samples else np.zeros((0, self.channels), "f4")
             if rs is not None:
-                yield from rs.flush()
+                x = rs.resample_chunk(x, last=True)  # the rest, and the filter's tail
+            if len(x):
+                yield to_int16(x)
         except av.error.FFmpegError as e:
             raise MediaError(f"{self.path}: corrupt or truncated audio ({_one_line(e)})") from None
         finally:

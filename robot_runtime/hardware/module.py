@@ -12,6 +12,7 @@ end it publishes ``source.ended`` and asks the runtime to stop.
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
@@ -47,6 +48,16 @@ def backend_class(ctx: Any, name: str) -> type[Backend]:
     if name not in known:
         raise ModuleError(f"[runtime] source {name!r} is not a known source (known: {', '.join(sorted(known))})")
     return known[name]
+
+
+async def _first_items(streams: list[AsyncIterator[Any]]) -> list[Any]:
+    """Each stream's first item (None: empty), asked for at once, so every decoder starts now and not when the one
+    before has delivered. Cancelled, ``gather`` waits until each stream has stopped, so all can then be closed."""
+    got = await asyncio.gather(*(anext(s, None) for s in streams), return_exceptions=True)
+    for g in got:  # the first stream's error first, as when asked one after the other
+        if isinstance(g, BaseException):
+            raise g
+    return list(got)
 
 
 class HardwareModule(Module):
@@ -137,12 +148,14 @@ class HardwareModule(Module):
         label = str(d.extra.get("name", self.source))
         reason = f"end of {label}"
         try:
-            heads = [await anext(s, None) for s in streams]
+            heads = await _first_items(streams)
             while True:
-                live = [i for i, h in enumerate(heads) if h is not None]
-                if not live:
+                i = -1
+                for k, h in enumerate(heads):  # the earliest; on a tie the first stream (audio)
+                    if h is not None and (i < 0 or h.time < heads[i].time):
+                        i = k
+                if i < 0:
                     break
-                i = min(live, key=lambda k: (heads[k].time, k))
                 item = heads[i]
                 await clock.sleep_until(self.t0 + item.time)
                 await self._emit(item)
