@@ -96,6 +96,7 @@ class Subscription:
         self.stats = SubscriberStats()
         self._waiter: asyncio.Future[None] | None = None  # the consumer, waiting for a message
         self._room: asyncio.Event | None = None  # reliable publishers waiting for space
+        self._loop: asyncio.AbstractEventLoop | None = None  # the consumer's, taken at its first wait
         self.closed = False
         self.busy = False  # the handler is running a message
 
@@ -131,7 +132,9 @@ class Subscription:
 
     async def get(self) -> Message:
         while not self.queue:
-            self._waiter = asyncio.get_running_loop().create_future()
+            if self._loop is None:  # once: asyncio.get_running_loop() costs a getpid() system call on Python < 3.12
+                self._loop = asyncio.get_running_loop()
+            self._waiter = self._loop.create_future()
             try:
                 await self._waiter
             finally:

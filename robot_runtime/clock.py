@@ -140,7 +140,9 @@ class FakeClock(_ClockBase):
         if t <= self._now:
             await asyncio.sleep(0)  # still a yield point, like a real sleep(0)
             return
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        driver = self._driver  # its loop, when it runs: no getpid() per sleep (see _drive)
+        loop = driver.get_loop() if driver is not None and not driver.done() else asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
         heapq.heappush(self._timers, (t, next(self._order), fut))
         self._poke()
         await fut
@@ -191,8 +193,9 @@ class FakeClock(_ClockBase):
         Several tasks may settle at once (a test and a simulated camera both advancing): each one's own wake-up
         sits in the run queue, so only work scheduled by *other* tasks counts as "not idle yet".
         """
-        loop = asyncio.get_running_loop()
-        me = asyncio.current_task()
+        await self._settle(asyncio.get_running_loop(), asyncio.current_task())
+
+    async def _settle(self, loop: asyncio.AbstractEventLoop, me: asyncio.Task[object] | None) -> None:
         self._settling.add(me)
         try:
             while True:
@@ -243,8 +246,10 @@ class FakeClock(_ClockBase):
         return self._driver
 
     async def _drive(self) -> None:
+        # the loop and task once: asyncio.get_running_loop() costs a getpid() system call on Python < 3.12
+        loop, me = asyncio.get_running_loop(), asyncio.current_task()
         while True:
-            await self.settle()
+            await self._settle(loop, me)
             due = self.next_due()
             if self.gate is not None:
                 t = await self.gate(due)
