@@ -322,3 +322,19 @@ def test_fast_path_takes_replaced_parameters_at_reset() -> None:
     full = estimate_full(model, crops, poses)
     np.testing.assert_allclose(online.estimate().probs, full["probs"], atol=1e-5, rtol=0)
     np.testing.assert_allclose(online.estimate().modality_weights, full["modality_weights"], atol=1e-5, rtol=0)
+
+
+def test_vit_kernel_takes_float_crops_as_faceprep_does() -> None:
+    """The kernel reads uint8 pixels; a float crop (0..255, with fractions) gives FaceViT's numbers on FacePrep's
+    output, not those of a truncated copy."""
+    from robot_runtime_plugins.addressee.models import FrameViT
+
+    crops, _ = astronaut_frames(1, seed=3)
+    crop = crops[0].astype(np.float32) + 0.5
+    model = build_named("xae").eval()
+    prep = FacePrep()
+    got, att = FrameViT(model.face, prep.mean, prep.std)(crop)
+    with torch.no_grad():
+        want, want_att = model.face(prep(crop)[None])
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+    torch.testing.assert_close(att, want_att[0], atol=1e-7, rtol=0)

@@ -294,9 +294,11 @@ class FrameViT:
         the last block's CLS attention). Inference only: dropout is off."""
         if self._key != self._versions():
             self._fold()
-        a = np.ascontiguousarray(crop, dtype=np.uint8)
+        a = np.ascontiguousarray(crop)
         if a.shape != (CROP, CROP, 3):
             raise ValueError(f"face crops must be ({CROP}, {CROP}, 3) RGB, got {a.shape}")
+        if a.dtype != np.uint8:  # the kernel reads bytes; other pixel types take the modules, as FacePrep does
+            return self._reference(a)
         emb = np.empty((1, self.face.out_dim), np.float32)
         att = np.empty((self.heads, self.tokens), np.float32)
         self.lib.frame(*self._addr, a.ctypes.data, emb.ctypes.data, att.ctypes.data)
