@@ -107,34 +107,6 @@ def _float_planes(frame: Any, channels: int) -> np.ndarray:
     return out
 
 
-def _read_av(path: Path) -> tuple[np.ndarray, int, float]:
-    """(float32 (n, ch), rate, start time on the container timeline) of the first audio stream, via FFmpeg."""
-    import av
-
-    try:
-        container = av.open(str(path))
-    except av.error.FFmpegError as e:
-        raise MediaError(f"{path}: not a readable audio or video file ({_one_line(e)})") from None
-    with container:
-        if not container.streams.audio:
-            raise MediaError(f"{path}: has no audio track")
-        stream = container.streams.audio[0]
-        rate = stream.codec_context.sample_rate or stream.rate
-        channels = stream.codec_context.channels or 1
-        parts: list[np.ndarray] = []
-        first_time: float | None = None
-        try:
-            for frame in container.decode(stream):
-                if first_time is None and frame.time is not None:
-                    first_time = float(frame.time)
-                parts.append(_frame_to_float(frame, channels))
-        except av.error.FFmpegError as e:
-            raise MediaError(f"{path}: corrupt or truncated audio ({_one_line(e)})") from None
-        origin = container.start_time / 1e6 if container.start_time is not None else 0.0
-    data = np.concatenate(parts) if parts else np.zeros((0, channels), np.float32)
-    return data, rate, max(0.0, (first_time or 0.0) - origin)
-
-
 @dataclass(frozen=True, eq=False)
 class Audio:
     """Decoded audio: int16 samples ``(n, channels)`` at ``rate``, the first one at ``start`` on the file's timeline."""
@@ -154,16 +126,23 @@ def read_audio(path: str | os.PathLike[str], rate: int = RATE) -> Audio:
     p = Path(path)
     _check_exists(p)
     got = _read_soundfile(p)
-    if got is not None:
-        data, src_rate = got
-        start = 0.0
-    else:
-        data, src_rate, start = _read_av(p)
+    if got is None:  # everything else through FFmpeg: the file source's streaming decoder, read to the end
+        stream = AudioStream(p, rate)
+        parts = list(stream.chunks(chunk_s=10.0))
+        samples = np.concatenate(parts) if parts else np.zeros((0, stream.channels), np.int16)
+        if len(samples) == 0:
+            raise MediaError(f"{p}: audio has 0 samples")
+        return Audio(samples, rate, stream.start, stream.source_rate)
+    data, src_rate = got
     if len(data) == 0:
         raise MediaError(f"{p}: audio has 0 samples")
-    if not np.isfinite(data).all():
-        raise MediaError(f"{p}: corrupt audio (non-finite samples)")
-    return Audio(to_int16(resample(data, src_rate, rate)), rate, start, src_rate)
+    _check_finite(p, data)
+    return Audio(to_int16(resample(data, src_rate, rate)), rate, 0.0, src_rate)
+
+
+def _check_finite(path: Path, x: np.ndarray) -> None:
+    if not np.isfinite(x).all():
+        raise MediaError(f"{path}: corrupt audio (non-finite samples)")
 
 
 def load_audio(path: str | os.PathLike[str], rate: int = RATE) -> np.ndarray:
@@ -353,9 +332,11 @@ class AudioStream:
                 fifo.write(frame)
                 if fifo.samples >= step:
                     x = _frame_to_float(fifo.read(), self.channels)
+                    _check_finite(self.path, x)
                     yield to_int16(x if rs is None else rs.resample_chunk(x))
                 frame = next(self._decoder, None)
             x = _frame_to_float(fifo.read(), self.channels) if fifo.samples else np.zeros((0, self.channels), "f4")
+            _check_finite(self.path, x)
             if rs is not None:
                 x = rs.resample_chunk(x, last=True)  # the rest, and the filter's tail
             if len(x):
