@@ -205,6 +205,34 @@ async def test_voice_with_espeak_speaks_for_the_rendered_duration():
     assert task.done() and not voice.speaking
 
 
+def backend_plugin(source: str, devices: Any) -> Any:
+    """A plugin whose one backend, ``[runtime] source``, opens ``devices()``: a third party's backend."""
+    import dataclasses
+
+    from robot_runtime import hookimpl
+    from robot_runtime.hardware.interfaces import Backend
+
+    @dataclasses.dataclass(frozen=True)
+    class NoConfig:
+        pass
+
+    class OneBackend(Backend):
+        name = source
+        Config = NoConfig
+
+        async def open(self, config: Any, clock: Any, log: Any) -> Any:
+            return devices()
+
+    class OnePlugin:
+        name = source
+
+        @hookimpl
+        def robot_runtime_backends(self) -> list[type]:
+            return [OneBackend]
+
+    return OnePlugin()
+
+
 class _Ticks:
     """A plugin backend's microphone written as a plain async-iterator class (no ``aclose``): three blocks."""
 
@@ -224,10 +252,7 @@ class _Ticks:
 
 
 async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
-    import dataclasses
-
-    from robot_runtime import hookimpl
-    from robot_runtime.hardware.interfaces import Backend, Devices, Microphone
+    from robot_runtime.hardware.interfaces import Devices, Microphone
 
     class Mic(Microphone):
         channels = 1
@@ -235,25 +260,8 @@ async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
         def blocks(self) -> Any:
             return _Ticks()
 
-    @dataclasses.dataclass(frozen=True)
-    class TicksConfig:
-        pass
-
-    class Ticks(Backend):
-        name = "ticks"
-        Config = TicksConfig
-
-        async def open(self, config: Any, clock: Any, log: Any) -> Devices:
-            return Devices(microphone=Mic(), finite=True, extra={"name": "ticks"})
-
-    class TicksPlugin:
-        name = "ticks"
-
-        @hookimpl
-        def robot_runtime_backends(self) -> list[type]:
-            return [Ticks]
-
-    async with running([TicksPlugin()], config={"runtime": {"source": "ticks"}, "hardware": {"tts": "off"}},
+    plugin = backend_plugin("ticks", lambda: Devices(microphone=Mic(), finite=True, extra={"name": "ticks"}))
+    async with running([plugin], config={"runtime": {"source": "ticks"}, "hardware": {"tts": "off"}},
                        core=True) as h:
         await play(h)
         assert [int(m.samples[0, 0]) for m in h.recorder.of(AUDIO)] == [1, 2, 3]
@@ -263,10 +271,7 @@ async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
 
 async def test_a_run_stopped_before_the_first_items_closes_every_stream():
     # The timeline asks every stream for its first item at once; stopped meanwhile, each stream still gets closed.
-    import dataclasses
-
-    from robot_runtime import hookimpl
-    from robot_runtime.hardware.interfaces import Backend, Camera, Devices, Microphone
+    from robot_runtime.hardware.interfaces import Camera, Devices, Microphone
 
     closed: list[str] = []
     never = asyncio.Event()
@@ -288,25 +293,9 @@ async def test_a_run_stopped_before_the_first_items_closes_every_stream():
         def images(self) -> Any:
             return stalled("camera")
 
-    @dataclasses.dataclass(frozen=True)
-    class StallConfig:
-        pass
-
-    class Stall(Backend):
-        name = "stall"
-        Config = StallConfig
-
-        async def open(self, config: Any, clock: Any, log: Any) -> Devices:
-            return Devices(camera=Cam(), microphone=Mic(), finite=True, extra={"name": "stall"})
-
-    class StallPlugin:
-        name = "stall"
-
-        @hookimpl
-        def robot_runtime_backends(self) -> list[type]:
-            return [Stall]
-
-    async with running([StallPlugin()], config={"runtime": {"source": "stall"}, "hardware": {"tts": "off"}},
+    plugin = backend_plugin("stall", lambda: Devices(camera=Cam(), microphone=Mic(), finite=True,
+                                                     extra={"name": "stall"}))
+    async with running([plugin], config={"runtime": {"source": "stall"}, "hardware": {"tts": "off"}},
                        core=True) as h:
         await h.settle()
         assert closed == []
