@@ -4,10 +4,11 @@ The source run is the whole path a frame takes: the ``hardware`` module on the f
 the hamilton clip with PyAV, converting to RGB, merging its 16 kHz audio on one timeline, publishing ``camera.frame``
 and ``audio.chunk`` (with one subscriber on each) until ``source.ended``. The baseline reads the same file with
 ``cv2.VideoCapture.read()`` (BGR, no audio, no bus) in the same process. Runs alternate; each figure is the median.
-``VideoReader`` alone (the decoder the source uses, RGB) is measured too, to tell decoding from the rest, and the
-CPU time of each (all threads: FFmpeg decodes on threads of its own), to tell a slow path from a busy machine.
+``VideoReader`` alone (the decoder the source uses, RGB) is measured too, and both of the source's decoders at once
+(the video in the calling thread, the audio on its own, nothing published), to tell decoding from the rest; and the
+CPU time of each run (all threads: FFmpeg decodes on threads of its own), to tell a slow path from a busy machine.
 Last line: JSON with ``fps``, ``baseline_fps``, ``ratio`` (target >= 0.8), ``reader_fps``, ``reader_ratio``,
-``cpu_ms``, ``baseline_cpu_ms``.
+``decoders_fps``, ``decoders_ratio``, ``cpu_ms``, ``baseline_cpu_ms``.
 
     .venv/bin/python tools/bench/bench_file_source.py [--repeat 5]
 """
@@ -19,6 +20,7 @@ import asyncio
 import json
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -49,6 +51,19 @@ def reader() -> tuple[int, float]:
 
     t0 = time.perf_counter()
     n = sum(1 for _ in open_video(CLIP))
+    return n, time.perf_counter() - t0
+
+
+def decoders() -> tuple[int, float]:
+    """Video and audio decoded at once as the source does (the audio on a thread of its own), nothing published: how
+    fast the source would be if the clock, the bus and the timeline cost nothing."""
+    from robot_runtime.hardware.media import AudioStream, open_video
+
+    t0 = time.perf_counter()
+    audio = threading.Thread(target=lambda: sum(len(c) for c in AudioStream(CLIP).chunks()))
+    audio.start()
+    n = sum(1 for _ in open_video(CLIP))
+    audio.join()
     return n, time.perf_counter() - t0
 
 
@@ -90,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(40))  # errors only: no log I/O timed
     baseline()  # warm both paths (codec libraries, page cache)
     asyncio.run(source_run())
-    base, ours, dec, base_cpu, our_cpu = [], [], [], [], []
+    base, ours, dec, both, base_cpu, our_cpu = [], [], [], [], [], []
     frames = chunks = 0
     for _ in range(a.repeat):
         c = time.process_time()
@@ -99,19 +114,24 @@ def main(argv: list[str] | None = None) -> int:
         base.append(n / dt)
         n, dt = reader()
         dec.append(n / dt)
+        n, dt = decoders()
+        both.append(n / dt)
         c = time.process_time()
         frames, chunks, dt = asyncio.run(source_run())
         our_cpu.append(time.process_time() - c)
         ours.append(frames / dt)
-    fps, baseline_fps, reader_fps = statistics.median(ours), statistics.median(base), statistics.median(dec)
+    fps, baseline_fps = statistics.median(ours), statistics.median(base)
+    reader_fps, decoders_fps = statistics.median(dec), statistics.median(both)
     print(f"cv2.VideoCapture read loop: {baseline_fps:8.1f} frames/s (BGR, video only)")
     print(f"VideoReader alone:          {reader_fps:8.1f} frames/s (RGB, video only)")
+    print(f"video + audio decoders:     {decoders_fps:8.1f} frames/s (the audio on a thread, nothing published)")
     print(f"file source on fake clock:  {fps:8.1f} frames/s ({frames} frames + {chunks} audio chunks published)")
     cpu, base_cpu_ms = statistics.median(our_cpu) * 1000, statistics.median(base_cpu) * 1000
     print(f"CPU time, all threads:      {cpu:8.1f} ms for the source run, {base_cpu_ms:.1f} ms for the cv2 loop")
     print(json.dumps({"fps": round(fps, 1), "baseline_fps": round(baseline_fps, 1),
                       "ratio": round(fps / baseline_fps, 3), "reader_fps": round(reader_fps, 1),
-                      "reader_ratio": round(reader_fps / baseline_fps, 3), "frames": frames,
+                      "reader_ratio": round(reader_fps / baseline_fps, 3), "decoders_fps": round(decoders_fps, 1),
+                      "decoders_ratio": round(decoders_fps / baseline_fps, 3), "frames": frames,
                       "audio_chunks": chunks, "cpu_ms": round(cpu, 1), "baseline_cpu_ms": round(base_cpu_ms, 1),
                       "repeat": a.repeat}))
     return 0
