@@ -99,15 +99,21 @@ def runtime_config(plugin_names: Iterable[str] = (), data: dict[str, Any] | None
 
 
 class plugin:  # noqa: N801 - reads as a function at the call site: plugin(MyModule)
-    """A plugin object offering the given module classes: ``make_runtime([plugin(Greeter)])``."""
+    """A plugin object offering the given module classes, and ``topics`` if its modules do not publish them all:
+    ``make_runtime([plugin(Greeter)])``."""
 
-    def __init__(self, *modules: type, name: str | None = None) -> None:
+    def __init__(self, *modules: type, name: str | None = None, topics: Iterable[Topic[Any]] = ()) -> None:
         self._modules = list(modules)
+        self._topics = list(topics)
         self.name = name or "+".join(m.name for m in modules)
 
     @hookimpl
     def robot_runtime_modules(self) -> list[type]:
         return self._modules
+
+    @hookimpl
+    def robot_runtime_topics(self) -> list[Topic[Any]]:
+        return self._topics
 
 
 @contextlib.asynccontextmanager

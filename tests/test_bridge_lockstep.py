@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 import structlog
 
-from robot_runtime import Message, Module, Topic, hookimpl, reliable, setting
+from robot_runtime import Message, Module, Topic, reliable, setting
 from robot_runtime.app import build_runtime, run_app
-from robot_runtime.testing import Recorder, runtime_config
+from robot_runtime.testing import Recorder, plugin, runtime_config
 from robot_runtime.topics import SOURCE_ENDED, SourceEnded
 
 pytest.importorskip("zenoh")
@@ -117,20 +117,9 @@ class Echo(Module):
             await self.ctx.publish(TALLY, Tally(self.count))
 
 
-class Scripted:
+def scripted(*modules: type) -> plugin:
     """A plugin offering some of the modules above, and the test topics."""
-
-    def __init__(self, *modules: type) -> None:
-        self.modules = list(modules)
-        self.name = "+".join(m.name for m in modules)
-
-    @hookimpl
-    def robot_runtime_modules(self) -> list[type]:
-        return self.modules
-
-    @hookimpl
-    def robot_runtime_topics(self) -> list[Topic[Any]]:
-        return [PING, PONG, TALLY]
+    return plugin(*modules, topics=[PING, PONG, TALLY])
 
 
 class Side(threading.Thread):
@@ -203,11 +192,11 @@ def split_pair(port: int, lead_clock: str = "leader", follow_clock: str = "follo
     ep = [f"tcp/127.0.0.1:{port}"]
     runtime = {"source": "remote", "end_linger_s": 0.5}
     common = {"namespace": f"lockstep{port}", "peer_timeout_s": 1.0}
-    lead = Side("leader", [BRIDGE, Scripted(Talker, Listener)], {
+    lead = Side("leader", [BRIDGE, scripted(Talker, Listener)], {
         "runtime": {**runtime, "plugins": [BRIDGE]},  # bridge first: its gate is on before any timer
         "bridge": {**common, "name": "lead", "listen": ep, "clock": lead_clock, "followers": ["follow"],
                    "publish": ["test.ping", "source.ended"], "subscribe": ["test.pong", "test.tally"]}})
-    follow = Side("follower", [BRIDGE, Scripted(Echo)], {
+    follow = Side("follower", [BRIDGE, scripted(Echo)], {
         "runtime": {**runtime, "plugins": [BRIDGE]},
         "bridge": {**common, "name": "follow", "connect": ep, "clock": follow_clock,
                    "publish": ["test.pong", "test.tally"], "subscribe": ["test.ping", "source.ended"]}})
@@ -215,7 +204,7 @@ def split_pair(port: int, lead_clock: str = "leader", follow_clock: str = "follo
 
 
 def test_two_runtimes_in_lockstep_do_what_one_runtime_does():
-    single = Side("single", [Scripted(Talker, Listener, Echo)], {"runtime": {"end_linger_s": 0.5}})
+    single = Side("single", [scripted(Talker, Listener, Echo)], {"runtime": {"end_linger_s": 0.5}})
     run_all([single])
     lead, follow = split_pair(free_port())
     run_all([follow, lead])
@@ -241,7 +230,7 @@ def test_without_the_lockstep_the_follower_runs_on_its_own_time():
     lead, follow = split_pair(free_port(), "off", "off")
     follow.duration = 3.0  # its own clock: it would never see the leader's end
     run_all([follow, lead])
-    single = Side("single", [Scripted(Talker, Listener, Echo)], {"runtime": {"end_linger_s": 0.5}})
+    single = Side("single", [scripted(Talker, Listener, Echo)], {"runtime": {"end_linger_s": 0.5}})
     run_all([single])
     assert follow.seen(TALLY) != single.seen(TALLY)
     assert follow.seen(PING) != single.seen(PING)

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from robot_runtime import Message, Module, ModuleError, Topic, reliable, setting
+from robot_runtime import Message, Module, ModuleError, Topic, latest, reliable, setting
 from robot_runtime.testing import plugin
 from robot_runtime.topics import MODULE_STATUS
 
@@ -183,3 +183,12 @@ async def test_unknown_plugin_name_is_a_clear_error(make_runtime):
     with pytest.raises(PluginError, match="unknown plugin 'no_such_plugin'"):
         async with make_runtime(["no_such_plugin"]):
             pass
+
+
+
+async def test_a_test_plugin_can_define_topics_no_module_publishes(make_runtime):
+    lossy = Topic("test.lossy", Tick, latest())
+    async with make_runtime([plugin(Metronome)]) as h:
+        assert "test.lossy" not in h.runtime.bus.topics
+    async with make_runtime([plugin(Metronome, topics=[lossy])]) as h:
+        assert h.runtime.bus.topics["test.lossy"] is lossy  # known to the bus, with its policy, before any use
