@@ -305,7 +305,8 @@ class FrameViT:
         return torch.from_numpy(emb), torch.from_numpy(att)
 
     def _reference(self, crop: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """:class:`FaceViT` (in eval mode) on ``FacePrep(crop)``: the construction check."""
+        """:class:`FaceViT` (in eval mode) on ``FacePrep(crop)``: the construction check, and crops that are not
+        uint8."""
         x = torch.from_numpy(np.ascontiguousarray(crop)).to(torch.float32).div(255.0).movedim(-1, -3)
         x = (x - self.mean.view(3, 1, 1).float()) / self.std.view(3, 1, 1).float()
         was = self.face.training

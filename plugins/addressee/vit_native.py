@@ -6,7 +6,7 @@ compiler every Linux machine with a Python toolchain has (``cc``, or ``$CC``); t
 ``$ROBOT_RUNTIME_CACHE`` (default ``~/.cache/robot-runtime``), keyed by the source, the flags and the dimensions,
 and written atomically, so processes starting together do not trip over each other. Where there is no compiler
 or no AVX2 + FMA (e.g. ARM), :func:`load` raises :class:`NativeUnavailable` with the reason, and the caller uses
-the torch modules instead (the same numbers, ~2x slower per frame).
+the torch modules instead (the same numbers, ~3x slower per frame: 9 ms against 2.7 in bench_xae).
 """
 
 from __future__ import annotations
