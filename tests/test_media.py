@@ -59,7 +59,14 @@ def test_video_audio_track_is_10_s_at_16k():
 def test_streamed_audio_is_the_whole_track_resampled_at_once(chunk_s: float):
     # The file source resamples chunk by chunk while it plays; whatever the chunk size, the samples are those of one
     # call on the whole track.
-    whole = read_audio(CLIP).samples
+    import av
+
+    from robot_runtime.hardware.media import _frame_to_float, resample, to_int16
+
+    with av.open(str(CLIP)) as c:  # the track decoded here, then resampled in one call
+        x = np.concatenate([_frame_to_float(f, 2) for f in c.decode(c.streams.audio[0])])
+    whole = to_int16(resample(x, 44100))
+    assert np.array_equal(read_audio(CLIP).samples, whole)
     stream = AudioStream(CLIP)
     chunks = list(stream.chunks(chunk_s))
     assert len(chunks) >= 10 / chunk_s / 2  # really in pieces
