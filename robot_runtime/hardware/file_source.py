@@ -24,6 +24,7 @@ from .media import RATE, AudioStream, MediaError, NoAudioTrack, VideoReader
 
 BLOCK = 320  # 20 ms at 16 kHz
 AHEAD = 8  # frames decoded ahead of the pipeline (8 VGA frames: 7 MB)
+AUDIO_AHEAD = 4  # audio chunks (half a second each) decoded ahead
 
 
 def audio_blocks(samples: np.ndarray, start: float = 0.0, offset: int = 0, rate: int = RATE,
@@ -98,7 +99,7 @@ class StreamMicrophone(Microphone):
         self.channels = 1 if mono else stream.channels
 
     async def blocks(self) -> AsyncIterator[AudioBlock]:
-        chunks = iterate_blocking(self.clock, self.stream.chunks(), 4, name="audio")
+        chunks = iterate_blocking(self.clock, self.stream.chunks(), AUDIO_AHEAD, name="audio")
         buf = np.zeros((0, self.stream.channels), np.int16)
         sent = 0
         try:
