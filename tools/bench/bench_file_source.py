@@ -58,8 +58,8 @@ def reader() -> tuple[int, float]:
 
 
 def decoders() -> tuple[int, float]:
-    """Video and audio decoded at once as the source does (the audio on a thread of its own), nothing published: how
-    fast the source would be if the clock, the bus and the timeline cost nothing."""
+    """Video and audio decoded at once as the source does (the audio on a thread of its own), no event loop, nothing
+    published: what decoding alone costs."""
     from robot_runtime.hardware.media import AudioStream, open_video
 
     t0 = time.perf_counter()
@@ -71,7 +71,8 @@ def decoders() -> tuple[int, float]:
 
 
 async def loop_read() -> tuple[int, float]:
-    """Both decoders read by the event loop as the file source reads them, with its read-ahead, nothing published."""
+    """Both decoders read by the event loop as the file source reads them, with its read-ahead, nothing published:
+    how fast the source would be if the clock's timers, the bus and the timeline cost nothing."""
     from robot_runtime.clock import FakeClock, iterate_blocking
     from robot_runtime.hardware.file_source import AHEAD, AUDIO_AHEAD
     from robot_runtime.hardware.media import AudioStream, open_video
