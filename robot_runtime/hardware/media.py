@@ -49,7 +49,9 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
-QUALITY = "VHQ"  # libsoxr's very high quality: passband flat to 95 % of Nyquist, stopband below -170 dB
+# libsoxr's very high quality (28-bit), measured 44.1 -> 16 kHz: flat within 0.01 dB to 91 % of the output's Nyquist
+# frequency (-3 dB at 95 %), stopband below -155 dB with the float32 samples used here (int16 output: -96 dB).
+QUALITY = "VHQ"
 
 
 def resample(x: np.ndarray, rate_in: int, rate_out: int = RATE) -> np.ndarray:
