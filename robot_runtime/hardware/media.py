@@ -327,22 +327,24 @@ class AudioStream:
             rs = soxr.ResampleStream(self.source_rate, self.rate, self.channels, dtype="float32", quality=QUALITY)
         fifo = av.AudioFifo()
         step = max(1, int(self.source_rate * chunk_s))
+
+        def drain(last: bool = False) -> np.ndarray:
+            """What the FIFO holds, converted, checked and resampled (``last``: with the filter's tail)."""
+            x = _frame_to_float(fifo.read(), self.channels) if fifo.samples else np.zeros((0, self.channels), "f4")
+            _check_finite(self.path, x)
+            return to_int16(x if rs is None else rs.resample_chunk(x, last=last))
+
         frame = self._first
         try:
             while frame is not None:
                 frame.pts = None  # the FIFO would check pts continuity; times here count samples from `start`
                 fifo.write(frame)
                 if fifo.samples >= step:
-                    x = _frame_to_float(fifo.read(), self.channels)
-                    _check_finite(self.path, x)
-                    yield to_int16(x if rs is None else rs.resample_chunk(x))
+                    yield drain()
                 frame = next(self._decoder, None)
-            x = _frame_to_float(fifo.read(), self.channels) if fifo.samples else np.zeros((0, self.channels), "f4")
-            _check_finite(self.path, x)
-            if rs is not None:
-                x = rs.resample_chunk(x, last=True)  # the rest, and the filter's tail
-            if len(x):
-                yield to_int16(x)
+            rest = drain(last=True)
+            if len(rest):
+                yield rest
         except av.error.FFmpegError as e:
             raise MediaError(f"{self.path}: corrupt or truncated audio ({_one_line(e)})") from None
         finally:
