@@ -27,6 +27,14 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.installed-$(cat pyproject.toml requirements.lock | sha256sum | cut -c1-16)
 if [ ! -e "$stamp" ]; then
+  # torch 2.14.1 is a CUDA build: with its NVIDIA libraries the venv takes ~7.5 GB. Say so up front rather than
+  # let pip stop half-way with "No space left on device".
+  need_kb=$((8 * 1024 * 1024 - $(du -sk .venv | cut -f1)))
+  free_kb=$(df -Pk .venv | awk 'NR==2 {print $4}')
+  if [ "$need_kb" -gt "$free_kb" ]; then
+    echo "install.sh: .venv needs ~$((need_kb / 1048576 + 1)) GB more disk, only $((free_kb / 1048576)) GB free on $(df -P .venv | awk 'NR==2 {print $6}')" >&2
+    exit 1
+  fi
   echo "install.sh: installing pinned packages (first time: a few minutes; torch is large)" >&2
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -c requirements.lock -e ".[test]"
