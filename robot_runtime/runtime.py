@@ -197,6 +197,8 @@ class Runtime:
         await asyncio.wait({sleeper, stopper}, return_when=asyncio.FIRST_COMPLETED)
         sleeper.cancel()
         stopper.cancel()
+        if not self._stop.is_set():
+            self.request_stop(f"{timeout:g} s of clock time passed")  # so the log says why the run ended
 
     async def drain(self, timeout_s: float) -> bool:
         """Wait until no reliable message is queued or being handled; ``timeout_s`` is wall time (a shutdown promise)."""

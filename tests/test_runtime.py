@@ -192,3 +192,13 @@ async def test_a_test_plugin_can_define_topics_no_module_publishes(make_runtime)
         assert "test.lossy" not in h.runtime.bus.topics
     async with make_runtime([plugin(Metronome, topics=[lossy])]) as h:
         assert h.runtime.bus.topics["test.lossy"] is lossy  # known to the bus, with its policy, before any use
+
+
+async def test_run_with_a_duration_stops_on_clock_time_and_says_why(make_runtime, logs):
+    async with make_runtime([plugin(SourceMetronome)], start=False) as h:
+        h.clock.auto()
+        assert await h.runtime.run(duration=2.0, handle_signals=False) == 0
+        assert h.clock.now() == pytest.approx(2.0)
+        assert 24 <= len(h.recorder.of(TICKS)) <= 26  # 12.5 Hz for 2 s of clock time
+        assert h.runtime.stop_reason == "2 s of clock time passed"
+    assert [r["reason"] for r in logs if r["event"] == "stop_requested"] == ["2 s of clock time passed"]
