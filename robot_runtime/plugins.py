@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -127,27 +127,50 @@ def load(names: Iterable[str], extra: Iterable[object] = (), core: bool = True) 
     for i, obj in enumerate(extra):
         add(obj, str(getattr(obj, "name", None) or getattr(obj, "__name__", None) or f"extra{i}"))
     ps = PluginSet(pm=pm, names=loaded)
-    for pname, plugin in pm.list_name_plugin():  # registration order: the config's order, reproducibly
-        for impl in pm.hook.robot_runtime_modules.get_hookimpls():
-            if impl.plugin is not plugin:
-                continue
-            for cls in impl.function() or []:
-                if not (isinstance(cls, type) and issubclass(cls, Module)) or not cls.name:
-                    raise PluginError(f"plugin {pname!r} returned {cls!r}: expected a Module subclass with a name")
-                if cls.name in ps.modules and ps.modules[cls.name] is not cls:
-                    raise PluginError(f"module name {cls.name!r} is provided by both {ps.owners[cls.name]!r} and {pname!r}")
-                ps.modules[cls.name] = cls
-                ps.owners[cls.name] = pname
-    for topics in pm.hook.robot_runtime_topics():
-        for t in topics or []:
-            ps.topics[t.name] = t
+    for pname, cls in _each(pm, "robot_runtime_modules"):
+        if not (isinstance(cls, type) and issubclass(cls, Module)) or not cls.name:
+            raise PluginError(f"plugin {pname!r} returned {cls!r}: expected a Module subclass with a name")
+        if cls.name in ps.modules and ps.modules[cls.name] is not cls:
+            raise PluginError(f"module name {cls.name!r} is provided by both {ps.owners[cls.name]!r} and {pname!r}")
+        ps.modules[cls.name] = cls
+        ps.owners[cls.name] = pname
+    for _, t in _each(pm, "robot_runtime_topics"):
+        ps.topics[t.name] = t
     for cls in ps.modules.values():
         for t in (*cls.publishes, *cls.subscribes):
             ps.topics.setdefault(t.name, t)
-    for backends in pm.hook.robot_runtime_backends():
-        for b in backends or []:
-            ps.backends[b.name] = b
+    for _, b in _each(pm, "robot_runtime_backends"):
+        ps.backends[b.name] = b
     return ps
+
+
+def _each(pm: pluggy.PluginManager, hook: str) -> Iterator[tuple[str, Any]]:
+    """Every item each plugin's ``hook`` returns, with the plugin's name, in registration order (the config's)."""
+    for pname, plugin in pm.list_name_plugin():
+        for item in _contribution(pm, hook, pname, plugin):
+            yield pname, item
+
+
+def _contribution(pm: pluggy.PluginManager, hook: str, pname: str, plugin: object) -> list[Any]:
+    """What one plugin's ``hook`` returns.
+
+    The built-in plugins import their libraries inside these hooks, so this is where a missing dependency shows:
+    the error names the plugin and the package instead of ending in a traceback.
+    """
+    items: list[Any] = []
+    for impl in getattr(pm.hook, hook).get_hookimpls():
+        if impl.plugin is not plugin:
+            continue
+        try:
+            items.extend(impl.function() or [])
+        except ModuleNotFoundError as e:
+            raise PluginError(
+                f"plugin {pname!r} needs the package {e.name!r}, which is not installed "
+                f"(the built-in plugins' packages: pip install 'robot-runtime[all]')"
+            ) from e
+        except Exception as e:  # a broken plugin must name itself
+            raise PluginError(f"plugin {pname!r} failed in {hook}: {type(e).__name__}: {e}") from e
+    return items
 
 
 def commands() -> list[Any]:
@@ -157,9 +180,9 @@ def commands() -> list[Any]:
     out: list[Any] = []
     for name, ep in sorted(discovered().items()):
         try:
-            pm.register(ep.load(), name=name)
+            plugin = ep.load()
+            pm.register(plugin, name=name)
+            out.extend(_contribution(pm, "robot_runtime_commands", name, plugin))
         except Exception:  # a broken plugin must not take the whole CLI down; `plugins` reports it
             continue
-    for cmds in pm.hook.robot_runtime_commands():
-        out.extend(cmds or [])
     return out

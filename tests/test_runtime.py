@@ -5,6 +5,7 @@ from dataclasses import dataclass
 import pytest
 
 from robot_runtime import Message, Module, ModuleError, Topic, latest, reliable, setting
+from robot_runtime.hookspec import hookimpl
 from robot_runtime.testing import plugin
 from robot_runtime.topics import MODULE_STATUS
 
@@ -184,6 +185,38 @@ async def test_unknown_plugin_name_is_a_clear_error(make_runtime):
         async with make_runtime(["no_such_plugin"]):
             pass
 
+
+class NeedsAMissingPackage:
+    """A plugin whose hook imports its library lazily, as the built-in plugins do, and the library is absent."""
+
+    name = "lazy"
+
+    @staticmethod
+    @hookimpl
+    def robot_runtime_modules() -> list[type]:
+        import robot_runtime_no_such_package  # noqa: F401
+
+        return []
+
+
+class RaisesInItsHook(NeedsAMissingPackage):
+    @staticmethod
+    @hookimpl
+    def robot_runtime_modules() -> list[type]:
+        raise ValueError("bad table")
+
+
+@pytest.mark.parametrize("broken, message", [
+    (NeedsAMissingPackage, "plugin 'lazy' needs the package 'robot_runtime_no_such_package', which is not installed"),
+    (RaisesInItsHook, "plugin 'lazy' failed in robot_runtime_modules: ValueError: bad table"),
+])
+async def test_a_plugin_failing_in_its_hook_is_named(make_runtime, broken, message):
+    from robot_runtime.plugins import PluginError
+
+    with pytest.raises(PluginError) as e:
+        async with make_runtime([broken]):
+            pass
+    assert str(e.value).startswith(message)
 
 
 async def test_a_test_plugin_can_define_topics_no_module_publishes(make_runtime):
