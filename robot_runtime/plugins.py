@@ -139,8 +139,12 @@ def load(names: Iterable[str], extra: Iterable[object] = (), core: bool = True) 
     for cls in ps.modules.values():
         for t in (*cls.publishes, *cls.subscribes):
             ps.topics.setdefault(t.name, t)
-    for _, b in _each(pm, "robot_runtime_backends"):
+    backend_owners: dict[str, str] = {}
+    for pname, b in _each(pm, "robot_runtime_backends"):
+        if b.name in ps.backends and ps.backends[b.name] is not b:
+            raise PluginError(f"source {b.name!r} is provided by both {backend_owners[b.name]!r} and {pname!r}")
         ps.backends[b.name] = b
+        backend_owners[b.name] = pname
     return ps
 
 

@@ -269,6 +269,13 @@ async def test_a_plugin_backend_with_its_own_iterator_class_plays_to_the_end():
         assert h.runtime.exit_code == 0
 
 
+async def test_a_plugin_backend_named_like_a_built_in_one_is_a_clear_error():
+    from robot_runtime.plugins import PluginError, load
+
+    with pytest.raises(PluginError, match="source 'webcam' is provided by both 'core' and 'webcam'"):
+        load([], extra=[backend_plugin("webcam", lambda: None)])
+
+
 async def test_a_run_stopped_before_the_first_items_closes_every_stream():
     # The timeline asks every stream for its first item at once; stopped meanwhile, each stream still gets closed.
     from robot_runtime.hardware.interfaces import Camera, Devices, Microphone
