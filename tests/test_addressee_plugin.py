@@ -85,6 +85,17 @@ async def test_no_checkpoint_falls_back_to_geometric(make_runtime) -> None:  # n
         assert h.module("addressee").estimator_name == "geometric"
 
 
+async def test_the_default_is_geometric_and_a_checkpoint_given_to_it_is_reported_unused(make_runtime, logs,  # noqa: ANN001
+                                                                                         tmp_path: Path) -> None:
+    path = save_checkpoint(build_named("xae").eval(), tmp_path / "xae.pt")
+    async with make_runtime([plugin]) as h:  # no [addressee] table at all: the code's defaults, as config.toml's
+        assert h.module("addressee").estimator_name == "geometric"
+    assert not [r for r in logs if r["event"] == "checkpoint_ignored"]
+    async with make_runtime([plugin], config={"addressee": {"checkpoint": str(path)}}) as h:
+        assert h.module("addressee").estimator_name == "geometric"
+    assert [r["checkpoint"] for r in logs if r["event"] == "checkpoint_ignored"] == [str(path)]
+
+
 async def test_xae_from_a_checkpoint_publishes_its_explanations(make_runtime, tmp_path: Path) -> None:  # noqa: ANN001
     torch.manual_seed(0)
     model = build_named("xae").eval()
@@ -119,6 +130,7 @@ async def test_checkpoint_of_another_variant_fails_the_module_with_one_line(make
 
 
 async def test_missing_checkpoint_file_fails_the_module(make_runtime, tmp_path: Path) -> None:  # noqa: ANN001
-    async with make_runtime([plugin], config={"addressee": {"checkpoint": str(tmp_path / "nope.pt")}}) as h:
+    config = {"addressee": {"estimator": "xae", "checkpoint": str(tmp_path / "nope.pt")}}
+    async with make_runtime([plugin], config=config) as h:
         assert h.status("addressee") == "failed"
         assert "nope.pt not found" in h.runtime.runners["addressee"].last_error

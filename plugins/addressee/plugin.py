@@ -32,7 +32,9 @@ NETWORKS = ("xae", "iae", "m1", "m2", "m3", "m1m2", "m1m3", "m2m3")  # models.VA
 
 @dataclass(frozen=True)
 class AddresseeConfig:
-    estimator: str = setting("xae", choices=(*NETWORKS, "geometric"),
+    # geometric, as in config.toml: the packaged checkpoint is trained on one synthetic face (README, "Addressee
+    # estimation"); a config without this key must not silently get it.
+    estimator: str = setting("geometric", choices=(*NETWORKS, "geometric"),
                              help="xae, iae, an ablation (m1, m2, m3, m1m2, m1m3, m2m3) or the training-free geometric")
     checkpoint: str = setting("", help="network weights; empty: the packaged default_checkpoint.pt, else geometric")
     theta: float = setting(0.02, min=0.0, max=1.0, help="verbal cue: a window's mean weight must exceed 1/k + theta")
@@ -75,6 +77,9 @@ class AddresseeModule(Module):
     def _make_estimator(self) -> tuple[str, Any]:
         cfg: AddresseeConfig = self.config
         if cfg.estimator == "geometric":
+            if cfg.checkpoint:
+                self.ctx.log.warning("checkpoint_ignored", checkpoint=cfg.checkpoint,
+                                     hint="the estimator is geometric; set [addressee] estimator to the network's name")
             return "geometric", self._geometric()
         path = Path(cfg.checkpoint).expanduser() if cfg.checkpoint else DEFAULT_CHECKPOINT
         if not cfg.checkpoint and not path.is_file():
