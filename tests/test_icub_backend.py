@@ -254,9 +254,10 @@ async def test_official_bindings_transport_says_what_is_missing() -> None:
         await ICubBackend().open(ICubConfig(transport="yarp"), RealClock(), Log())
 
 
-def test_yarp_ports_command_lists_found_and_missing_ports(capsys: pytest.CaptureFixture[str]) -> None:
+def test_yarp_ports_command_lists_found_and_missing_ports(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     import argparse
     import threading
+    from functools import partial
 
     from robot_runtime.errors import UserError
     from robot_runtime_plugins.icub import cli
@@ -268,17 +269,28 @@ def test_yarp_ports_command_lists_found_and_missing_ports(capsys: pytest.Capture
         net = asyncio.run_coroutine_threadsafe(FakeYarp().start(), loop).result(5)
         asyncio.run_coroutine_threadsafe(net.add_output("/icubSim/cam/left"), loop).result(5)
         asyncio.run_coroutine_threadsafe(net.add_input("/iSpeak"), loop).result(5)
-        ns = argparse.Namespace(nameserver=f"127.0.0.1:{net.port}", sim=True, ports=[])
+        args = partial(argparse.Namespace, config=None, nameserver=f"127.0.0.1:{net.port}", sim=False, ports=[])
+        ns = args(sim=True)
         assert cli.run(ns) == 1
         out = capsys.readouterr().out.splitlines()
         assert out[0].startswith("ok      /icubSim/cam/left  at 127.0.0.1:")
         assert "MISSING /iKinGazeCtrl/rpc" in out and out[-1].startswith("5 of 7 ports missing")
-        assert cli.run(argparse.Namespace(nameserver=f"127.0.0.1:{net.port}", sim=False, ports=["/iSpeak"])) == 0
+        assert cli.run(args(ports=["/iSpeak"])) == 0
+        # Without ports or --nameserver: the ports and the name server of the config's [source.icub], as a run has them
+        mine = tmp_path / "robot.toml"
+        mine.write_text(f'[source.icub]\nnameserver_port = {net.port}\ncamera_port = "/icubSim/cam/left"\n'
+                        'audio_port = ""\ngaze_rpc = ""\nhead_state_port = ""\nface_port = ""\nspeech_rpc = ""\n')
+        capsys.readouterr()
+        assert cli.run(args(config=str(mine), nameserver=None)) == 0
+        assert [line.split()[1] for line in capsys.readouterr().out.splitlines()] == ["/icubSim/cam/left", "/iSpeak"]
+        mine.write_text('[source.icub]\ncamera_prot = "/x"\n')
+        with pytest.raises(UserError, match=r"robot.toml: \[source.icub\] unknown key 'camera_prot'"):
+            cli.run(args(config=str(mine)))
         asyncio.run_coroutine_threadsafe(net.stop(), loop).result(5)
         with pytest.raises(UserError, match="name server not reachable"):
             cli.run(ns)
         with pytest.raises(UserError, match="expected HOST:PORT"):
-            cli.run(argparse.Namespace(nameserver="localhost", sim=False, ports=[]))
+            cli.run(args(nameserver="localhost"))
     finally:
         loop.call_soon_threadsafe(loop.stop)
         thread.join(5)

@@ -6,6 +6,8 @@ import argparse
 import asyncio
 import dataclasses
 
+from robot_runtime import config as cfg
+from robot_runtime.cli import find_config
 from robot_runtime.errors import UserError
 
 from .backend import ICubConfig
@@ -15,9 +17,11 @@ PORT_FIELDS = ("camera_port", "audio_port", "gaze_rpc", "head_state_port", "face
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--nameserver", default="127.0.0.1:10000", metavar="HOST:PORT", help="the YARP name server")
+    p.add_argument("--config", help="config whose [source.icub] names the ports (default: ./config.toml, else the "
+                                    "packaged default)")
+    p.add_argument("--nameserver", metavar="HOST:PORT", help="the YARP name server (default: the config's)")
     p.add_argument("--sim", action="store_true", help="check the simulator's camera (/icubSim/cam/left)")
-    p.add_argument("ports", nargs="*", help="port names to check instead of the iCub backend's defaults")
+    p.add_argument("ports", nargs="*", help="port names to check instead of the config's")
 
 
 def _where(text: str) -> tuple[str, int]:
@@ -36,14 +40,21 @@ async def check(host: str, port: int, names: list[str]) -> list[tuple[str, str |
     return out
 
 
+def _icub_config(path: str | None) -> ICubConfig:
+    """The ``[source.icub]`` table a ``run`` with this config would use, validated the same way."""
+    config = cfg.load(find_config(path))
+    table = config.raw.get("source", {}).get("icub", {})
+    return cfg.build_section(ICubConfig, table, f"{config.path}: [source.icub]")
+
+
 def run(a: argparse.Namespace) -> int:
-    host, port = _where(a.nameserver)
+    icub = _icub_config(a.config)
+    host, port = _where(a.nameserver or f"{icub.nameserver_host}:{icub.nameserver_port}")
     names = list(a.ports)
     if not names:
-        defaults = ICubConfig()
         if a.sim:
-            defaults = dataclasses.replace(defaults, camera_port="/icubSim/cam/left")
-        names = [getattr(defaults, f) for f in PORT_FIELDS if getattr(defaults, f)]
+            icub = dataclasses.replace(icub, camera_port="/icubSim/cam/left")
+        names = [getattr(icub, f) for f in PORT_FIELDS if getattr(icub, f)]
     try:
         found = asyncio.run(check(host, port, names))
     except YarpError as e:
