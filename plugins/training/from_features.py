@@ -5,8 +5,9 @@
     ROOT/<interaction>/poses.npy    float32 (F, 54)        the speaker's OpenPose COCO-18 pose, x, y in [-1, 1]
 
 Each interaction is a group. Frames with an empty ``utterance`` are outside utterances. An utterance whose
-addressee is not ROBOT / LEFT / RIGHT (Vernissage's GROUP, NO-LABEL) is skipped, as in the paper. ``face`` (1/0,
-default 1) marks frames whose face crop is missing. Utterances are cut into blocks like recorded sessions.
+addressee is not ROBOT / LEFT / RIGHT (Vernissage's GROUP, NO-LABEL) is skipped, as in the paper. ``face`` is 1 (or
+empty, the default) where the frame has its face crop and 0 where the crop is missing. Utterances are cut into
+blocks like recorded sessions.
 """
 
 from __future__ import annotations
