@@ -68,14 +68,20 @@ async def run_app(rt: Runtime, events: str | None = None, record: str | None = N
     undo = []
     log: EventLog | None = None
     recorder: Any = None
-    if events:
-        log = EventLog(events)
-        undo.append(rt.bus.tap(log))
-    if record:
-        from .hardware.recording import Recorder
+    try:
+        if events:
+            log = EventLog(events)
+        if record:
+            from .hardware.recording import Recorder
 
-        recorder = Recorder(record)
-        undo.append(rt.bus.tap(recorder))
+            recorder = Recorder(record)
+    except BaseException:
+        if log is not None:
+            log.discard()  # the empty file this call just made, so the same command can be run again
+        raise
+    for tap in (log, recorder):
+        if tap is not None:
+            undo.append(rt.bus.tap(tap))
     if echo:
         undo.append(rt.bus.tap(ConsoleEcho()))
     driver = rt.clock.auto() if isinstance(rt.clock, FakeClock) else None

@@ -15,6 +15,7 @@ from typing import IO, Any
 import numpy as np
 
 from .bus import Message, Topic
+from .errors import UserError
 
 SMALL_ARRAY = 64  # arrays up to this many elements are written out in full (probabilities, weights, poses)
 
@@ -53,8 +54,14 @@ class EventLog:
 
     def __init__(self, path: str | Path, exclude: tuple[str, ...] = ()) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f: IO[str] | None = open(self.path, "w", encoding="utf-8", buffering=1)  # line-buffered
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            # "x": never overwrite. An existing file is a user's data (an earlier log, or an input named by mistake).
+            self._f: IO[str] | None = open(self.path, "x", encoding="utf-8", buffering=1)  # line-buffered
+        except FileExistsError:
+            raise UserError(f"--events {path}: already exists; choose a new file (it was left as it is)") from None
+        except OSError as e:
+            raise UserError(f"--events {path}: cannot create it ({e.strerror})") from None
         self.exclude = set(exclude)
         self.count = 0
 
@@ -69,14 +76,34 @@ class EventLog:
             self._f.close()
             self._f = None
 
+    def discard(self) -> None:
+        """Close and delete the log when nothing was written to it (the run did not start)."""
+        self.close()
+        if self.count == 0:
+            self.path.unlink(missing_ok=True)
+
 
 def read_events(path: str | Path) -> list[dict[str, Any]]:
-    """Read an events log back; a last line cut short by a crash is skipped."""
+    """Read an events log back.
+
+    Only a last line cut short (the run was killed mid-write) is skipped; a bad line anywhere else means a damaged
+    file or not an events log at all, and skipping it would silently lose events, so the error names the line.
+    """
+    p = Path(path)
+    try:
+        lines = p.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise UserError(f"{p}: not an events log (not UTF-8 text)") from None
     out = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
+    for n, line in enumerate(lines, start=1):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if n == len(lines):
+                break
+            raise UserError(f"{p} line {n}: not a JSON line; the events log is damaged") from None
+        if not (isinstance(record, dict) and isinstance(record.get("topic"), str)
+                and isinstance(record.get("payload"), dict)):
+            raise UserError(f"{p} line {n}: not an event (expected an object with a topic and a payload)")
+        out.append(record)
     return out

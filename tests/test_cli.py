@@ -61,6 +61,31 @@ def test_config_errors_are_one_line_with_exit_code_2(args: list[str], message: s
     assert len(lines) == 1 and message in lines[0], r.stderr
 
 
+def test_run_never_overwrites_an_events_file_or_a_folder_that_holds_files(tmp_path: Path):
+    old = tmp_path / "old.jsonl"
+    old.write_text("an earlier run's log\n")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "video.mp4").write_bytes(b"the user's own video")
+    (tmp_path / "demo.toml").write_text('[runtime]\nsource = "demo"\nplugins = []\n[hardware]\ntts = "off"\n')
+    run = ("run", "--config", "demo.toml", "--fast", "--duration", "1", "--no-dashboard", "--quiet")
+    r = cli(*run, "--events", str(old), cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == (
+        f"robot-runtime: error: --events {old}: already exists; choose a new file (it was left as it is)")
+    new = tmp_path / "new.jsonl"
+    r = cli(*run, "--events", str(new), "--record", str(mine), cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == (
+        f"robot-runtime: error: --record {mine}: the folder is not empty; choose a new or empty folder")
+    assert old.read_text() == "an earlier run's log\n"
+    assert [p.name for p in mine.iterdir()] == ["video.mp4"] and (mine / "video.mp4").read_bytes() == b"the user's own video"
+    assert not new.exists()  # refused before the run: the same command can be run again once the folder is fixed
+    r = cli(*run, "--events", str(new), "--record", str(tmp_path / "rec"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert new.stat().st_size > 0 and (tmp_path / "rec" / "session.json").exists()
+
+
 @pytest.mark.skipif(not (TESTDATA / "audio" / "pyannote_sample.wav").exists(), reason="../shared/testdata is absent")
 def test_sigint_exits_0_within_2_s_with_every_reliable_message_delivered(tmp_path: Path):
     received = tmp_path / "received.txt"
