@@ -86,10 +86,66 @@ async def test_replay_of_a_missing_or_foreign_folder(tmp_path: Path):
         await ReplayBackend().open(ReplayConfig(dir=str(tmp_path / "other")), FakeClock(), None)
 
 
+async def test_replay_names_a_damaged_session_or_index_and_skips_only_a_cut_off_last_row(tmp_path: Path):
+    folder = tmp_path / "rec"
+    folder.mkdir()
+
+    async def open_it() -> None:
+        await ReplayBackend().open(ReplayConfig(dir=str(folder)), FakeClock(), None)
+
+    for text in ('{"format": 1, "orig', "[1]", '{"format": 1, "origin": "x"}'):
+        (folder / "session.json").write_text(text)
+        with pytest.raises(ModuleError, match="session.json: damaged"):
+            await open_it()
+    (folder / "session.json").write_text('{"format": 99, "origin": 0.0}')
+    with pytest.raises(ModuleError, match="recording format 99 is not one this version reads"):
+        await open_it()
+    (folder / "session.json").write_text('{"format": 1, "origin": 0.0}')
+    (folder / "video.mp4").write_bytes(b"")  # never opened: the index is read first
+    (folder / "frames.csv").write_text("index,time\n0,0.0\ngarbage,row\n2,0.08\n")
+    with pytest.raises(ModuleError, match=r"frames.csv line 3: expected index,time, got 'garbage,row'"):
+        await open_it()
+    (folder / "frames.csv").write_text("idx;t\n0;0.0\n")
+    with pytest.raises(ModuleError, match="frames.csv: not a recording index"):
+        await open_it()
+    (folder / "frames.csv").write_text("index,time\n0,0.0\n1,")  # killed mid-row: that row is skipped
+    with pytest.raises(ModuleError, match="video.mp4: empty file"):  # so it went on to the (empty) video
+        await open_it()
+    file = tmp_path / "file.txt"
+    file.write_text("x")
+    with pytest.raises(ModuleError, match="file.txt: not a folder"):
+        await ReplayBackend().open(ReplayConfig(dir=str(file)), FakeClock(), None)
+
+
 def test_recorder_refuses_to_overwrite(tmp_path: Path):
     Recorder(tmp_path).close()
     with pytest.raises(ModuleError, match="already holds a recording"):
         Recorder(tmp_path)
+
+
+def test_recorder_refuses_a_folder_holding_other_files(tmp_path: Path):
+    (tmp_path / "video.mp4").write_bytes(b"someone's video")
+    with pytest.raises(ModuleError, match="the folder is not empty"):
+        Recorder(tmp_path)
+    assert (tmp_path / "video.mp4").read_bytes() == b"someone's video"
+
+
+def test_read_events_skips_only_a_last_line_cut_short(tmp_path: Path):
+    from robot_runtime.errors import UserError
+
+    good = '{"topic": "a", "t": 0.1, "seq": 1, "payload": {}}\n'
+    log = tmp_path / "messages.jsonl"
+    log.write_text(good * 2 + '{"topic": "a", "t"')  # killed mid-write
+    assert len(read_events(log)) == 2
+    for text, message in [(good + "{oops\n" + good, r"messages.jsonl line 2: not a JSON line"),
+                          (good + "[1, 2]\n", r"messages.jsonl line 2: not an event"),
+                          ('{"topic": "x"}\n' + good, r"messages.jsonl line 1: not an event")]:
+        log.write_text(text)
+        with pytest.raises(UserError, match=message):
+            read_events(log)
+    log.write_bytes(b"\xad\xff junk")
+    with pytest.raises(UserError, match="not an events log"):
+        read_events(log)
 
 
 WRITER = textwrap.dedent("""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import queue
 import threading
 import wave
@@ -105,6 +106,8 @@ class Recorder:
             raise ModuleError(f"--record {folder}: cannot create the folder ({e.strerror})") from None
         if (self.folder / SESSION).exists() or (self.folder / MESSAGES).exists():
             raise ModuleError(f"--record {folder}: already holds a recording; choose a new folder")
+        if any(self.folder.iterdir()):  # its files would be overwritten (video.mp4, audio.wav: maybe the input)
+            raise ModuleError(f"--record {folder}: the folder is not empty; choose a new or empty folder")
         self._messages: IO[str] | None = open(self.folder / MESSAGES, "w", encoding="utf-8", buffering=1)
         self._video = _VideoWriter(self.folder, fps)
         self._video.start()
@@ -173,15 +176,39 @@ class Recorder:
 
 
 def _read_index(path: Path, cols: tuple[str, str]) -> list[tuple[int, float]]:
-    """Rows of a recording's index CSV; a last line cut short by a crash is skipped."""
+    """Rows of a recording's index CSV. Only a last line cut short by a crash is skipped: a bad row before it would
+    silently drop everything after it, so it is an error naming the line."""
+    try:
+        rows = list(csv.reader(path.read_text(encoding="utf-8").splitlines()))
+    except UnicodeDecodeError:
+        raise ModuleError(f"{path}: not a recording index (not UTF-8 text)") from None
+    if not rows or rows[0] != list(cols):
+        raise ModuleError(f"{path}: not a recording index (expected the header {','.join(cols)})")
     out = []
-    with open(path, encoding="utf-8", newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                out.append((int(row[cols[0]]), float(row[cols[1]])))
-            except (TypeError, ValueError, KeyError):
+    for n, row in enumerate(rows[1:], start=2):
+        try:
+            index, t = int(row[0]), float(row[1])
+            if len(row) != 2 or index < 0 or not math.isfinite(t):
+                raise ValueError
+        except (IndexError, ValueError):
+            if n == len(rows):
                 break
+            raise ModuleError(f"{path} line {n}: expected {','.join(cols)}, got {','.join(row)!r}") from None
+        out.append((index, t))
     return out
+
+
+def _check_session(folder: Path) -> None:
+    path = folder / SESSION
+    if not path.exists():
+        raise ModuleError(f"{folder}: not a recording (no {SESSION}); make one with `run --record DIR`")
+    try:
+        session = json.loads(path.read_text(encoding="utf-8"))
+        fmt, origin = session["format"], float(session["origin"])
+    except (UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError, ValueError):
+        raise ModuleError(f"{path}: damaged (expected a JSON object with format and origin)") from None
+    if fmt != FORMAT or not math.isfinite(origin):
+        raise ModuleError(f"{path}: recording format {fmt!r} is not one this version reads ({FORMAT})")
 
 
 @dataclass(frozen=True)
@@ -200,9 +227,8 @@ class ReplayBackend(Backend):
         if folder is None:
             raise ModuleError("[source.replay] needs a recording folder: run --source replay DIR")
         if not folder.is_dir():
-            raise ModuleError(f"{folder}: no such recording folder")
-        if not (folder / SESSION).exists():
-            raise ModuleError(f"{folder}: not a recording (no {SESSION}); make one with `run --record DIR`")
+            raise ModuleError(f"{folder}: {'not a folder' if folder.exists() else 'no such recording folder'}")
+        _check_session(folder)
         camera = microphone = None
         try:
             if (folder / VIDEO).exists() and (folder / FRAMES).exists():
