@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import tomllib
 import types
 import typing
@@ -132,6 +133,8 @@ def build_section(schema: type, table: Mapping[str, Any], where: str) -> Any:
         except TypeError:
             raise ConfigError(f"{where} {key} must be {_type_name(hints[key])}, got {value!r}") from None
         meta = f.metadata
+        if isinstance(v, float) and math.isnan(v):  # it would pass every min/max comparison below
+            raise ConfigError(f"{where} {key} must be a number, got nan")
         if meta.get("choices") and v not in meta["choices"]:
             raise ConfigError(f"{where} {key} must be one of {', '.join(map(repr, meta['choices']))}, got {v!r}")
         if meta.get("min") is not None and isinstance(v, int | float) and v < meta["min"]:
@@ -149,6 +152,12 @@ def read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a config file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read it ({e.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a TOML file (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
 

@@ -51,6 +51,7 @@ def test_config_check_names_a_misspelt_key_and_exits_2(tmp_path: Path):
     [
         (["--set", "runtime.source=\"nosuch\""], "source 'nosuch' is not a known source"),
         (["--set", "vad.silence_s=-1"], "[vad] silence_s must be >= 0"),
+        (["--set", "vad.silence_s=nan"], "[vad] silence_s must be a number, got nan"),
         (["--set", "runtime.plugins=[\"nosuch\"]"], "unknown plugin 'nosuch'"),
     ],
 )
@@ -59,6 +60,15 @@ def test_config_errors_are_one_line_with_exit_code_2(args: list[str], message: s
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.stderr
+
+
+def test_a_config_that_is_no_toml_text_is_one_line_naming_it(tmp_path: Path):
+    (tmp_path / "junk.toml").write_bytes(b"\xad\xff\x00 binary")
+    (tmp_path / "folder.toml").mkdir()
+    for name, message in [("junk.toml", "not a TOML file (not UTF-8 text)"), ("folder.toml", "is a folder, not a config file")]:
+        r = cli("config", "check", str(tmp_path / name))
+        assert r.returncode == 2
+        assert r.stderr.strip().splitlines() == [f"robot-runtime: error: {tmp_path / name}: {message}"]
 
 
 def test_run_never_overwrites_an_events_file_or_a_folder_that_holds_files(tmp_path: Path):
