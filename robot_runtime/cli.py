@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -54,10 +55,20 @@ def _add_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--events", metavar="PATH", help="write every bus message as a JSON line")
     p.add_argument("--record", metavar="DIR", help="record video, audio and all messages to DIR")
     p.add_argument("--fast", action="store_true", help="run on a fake clock, as fast as the computation allows")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of clock time")
+    p.add_argument("--duration", type=_seconds, help="stop after this many seconds of clock time")
     p.add_argument("--dashboard", action=argparse.BooleanOptionalAction, default=None,
                    help="serve the web dashboard (default: on for webcam and demo)")
     p.add_argument("--quiet", action="store_true", help="do not print utterances and estimates")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
 
 def _run_overrides(a: argparse.Namespace) -> list[str]:
@@ -66,15 +77,15 @@ def _run_overrides(a: argparse.Namespace) -> list[str]:
     def q(v: str) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
-    if a.source:
+    if a.source is not None:  # an empty value too (`--source ""`): the config check names it
         sets.append(f"runtime.source={q(a.source)}")
-    if a.video:
+    if a.video is not None:
         sets.append(f"source.file.video={q(a.video)}")
-    if a.audio:
+    if a.audio is not None:
         sets.append(f"source.file.audio={q(a.audio)}")
     if a.camera is not None:
         sets.append(f"source.webcam.camera={a.camera}")
-    if a.dir:
+    if a.dir is not None:
         sets.append(f"source.replay.dir={q(a.dir)}")
     if a.fast:
         sets.append('runtime.clock="fake"')

@@ -62,6 +62,17 @@ def test_config_errors_are_one_line_with_exit_code_2(args: list[str], message: s
     assert len(lines) == 1 and message in lines[0], r.stderr
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--duration=-1"], "robot-runtime run: error: argument --duration: expected a number of seconds > 0, got '-1'"),
+    (["--duration=nan"], "robot-runtime run: error: argument --duration: expected a number of seconds > 0, got 'nan'"),
+    (["--source", ""], "robot-runtime: error: config.toml: [runtime] source '' is not a known source"),
+])
+def test_run_options_out_of_range_are_refused_before_anything_starts(args: list[str], message: str):
+    r = cli("run", "--no-dashboard", *args)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1].startswith(message), r.stderr
+
+
 def test_a_config_that_is_no_toml_text_is_one_line_naming_it(tmp_path: Path):
     (tmp_path / "junk.toml").write_bytes(b"\xad\xff\x00 binary")
     (tmp_path / "folder.toml").mkdir()
