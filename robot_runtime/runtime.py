@@ -76,8 +76,8 @@ class Runtime:
     # -- module lifecycle ----------------------------------------------------------------------------------------------
     async def _start(self, r: ModuleRunner) -> bool:
         r.ctx = Context(self, r.name)
-        r.instance = r.cls(r.ctx, r.config)
         try:
+            r.instance = r.cls(r.ctx, r.config)  # a plugin's __init__ may fail too: supervised like start()
             await r.instance.start()
         except ModuleError as e:  # a clear, expected failure: one line, no traceback, module off
             r.status, r.last_error = "failed", str(e)

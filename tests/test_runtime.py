@@ -146,6 +146,22 @@ async def test_module_error_at_start_disables_that_module_only(make_runtime):
         assert h.status("metronome") == "running" and len(h.recorder.of(TICKS)) == 7
 
 
+class BrokenInit(Module):
+    name = "broken_init"
+
+    def __init__(self, *args: object) -> None:
+        raise RuntimeError("boom in __init__")
+
+
+async def test_a_module_failing_in_its_constructor_is_supervised_and_named(make_runtime, logs):
+    async with make_runtime([plugin(Metronome, BrokenInit)]) as h:
+        assert h.status("broken_init") != "running"
+        await h.advance(0.5)
+        assert h.status("metronome") == "running" and len(h.recorder.of(TICKS)) == 7
+    crashed = [r for r in logs if r["event"] == "module_crashed"]
+    assert crashed and crashed[0]["module"] == "broken_init" and "boom in __init__" in crashed[0]["error"]
+
+
 @dataclass(frozen=True)
 class GainConfig:
     gain: float = setting(1.0, min=0.0, max=10.0)
