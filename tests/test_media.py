@@ -133,6 +133,17 @@ def test_zero_byte_file(tmp_path: Path):
     one_line(e, "zero.flac")
 
 
+def test_wav_cut_short_is_truncated_audio_not_a_shorter_talk(tmp_path: Path):
+    whole = tmp_path / "whole.wav"
+    sf.write(whole, np.zeros((16000, 1), np.int16), 16000, subtype="PCM_16")  # 1 s: 32,000 data bytes
+    cut = tmp_path / "cut.wav"
+    cut.write_bytes(whole.read_bytes()[:20044])  # the 44-byte header and 20,000 of them
+    assert read_audio(whole).duration == 1.0
+    for read in (read_audio, AudioStream):
+        with pytest.raises(MediaError, match=r"cut.wav: truncated audio: 20,000 of the 32,000 data bytes"):
+            read(cut)
+
+
 @needs_data
 def test_truncated_video(tmp_path: Path):
     p = tmp_path / "cut.mp4"

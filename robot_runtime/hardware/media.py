@@ -36,13 +36,34 @@ class NoAudioTrack(MediaError):
     """A readable file without audio: an error where audio is asked for, fine for a video played silent."""
 
 
-def _check_exists(path: Path) -> None:
+def _check_file(path: Path) -> None:
+    """What can be told before decoding: the file is there, is a file, has bytes, and a WAV holds all it promises."""
     if not path.exists():
         raise MediaError(f"{path}: no such file")
     if path.is_dir():
         raise MediaError(f"{path}: is a directory, not a media file")
     if path.stat().st_size == 0:
         raise MediaError(f"{path}: empty file (0 bytes)")
+    if path.suffix.lower() == ".wav":
+        _check_wav_length(path)
+
+
+def _check_wav_length(path: Path) -> None:
+    """A WAV cut short (a copy or download that stopped) plays without a word from FFmpeg or libsndfile, and the
+    cut would pass for the end of the conversation: compare the data size its header gives with the bytes there."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:] != b"WAVE":
+            return  # not RIFF: the decoders say what it is
+        while len(chunk := f.read(8)) == 8:
+            n = int.from_bytes(chunk[4:], "little")
+            if chunk[:4] == b"data":
+                have = size - f.tell()
+                if 0 < n < 0xFFFFFFFF and have < n:  # 0 and 0xFFFFFFFF: written while streaming, size unknown
+                    raise MediaError(f"{path}: truncated audio: {have:,} of the {n:,} data bytes its header gives")
+                return
+            f.seek(n + (n & 1), 1)
 
 
 def _one_line(e: BaseException) -> str:
@@ -126,7 +147,7 @@ class Audio:
 def read_audio(path: str | os.PathLike[str], rate: int = RATE) -> Audio:
     """Decode any audio file or the audio track of a video; see :func:`load_audio`."""
     p = Path(path)
-    _check_exists(p)
+    _check_file(p)
     got = _read_soundfile(p)
     if got is None:  # everything else through FFmpeg: the file source's streaming decoder, read to the end
         stream = AudioStream(p, rate)
@@ -195,7 +216,7 @@ class VideoReader:
         import av
 
         self.path = Path(path)
-        _check_exists(self.path)
+        _check_file(self.path)
         keep_freed_frame_memory()
         self._threads = threads
         self._strict = strict  # a file with fewer frames than its index promises is an error
@@ -289,7 +310,7 @@ class AudioStream:
         import av
 
         self.path, self.rate = Path(path), rate
-        _check_exists(self.path)
+        _check_file(self.path)
         try:
             self._container = av.open(str(self.path))
         except av.error.FFmpegError as e:
