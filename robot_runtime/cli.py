@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import math
 import sys
 from collections.abc import Callable
@@ -55,20 +56,41 @@ def _add_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--events", metavar="PATH", help="write every bus message as a JSON line")
     p.add_argument("--record", metavar="DIR", help="record video, audio and all messages to DIR")
     p.add_argument("--fast", action="store_true", help="run on a fake clock, as fast as the computation allows")
-    p.add_argument("--duration", type=_seconds, help="stop after this many seconds of clock time")
+    p.add_argument("--duration", type=positive_seconds, help="stop after this many seconds of clock time")
     p.add_argument("--dashboard", action=argparse.BooleanOptionalAction, default=None,
                    help="serve the web dashboard (default: on for webcam and demo)")
     p.add_argument("--quiet", action="store_true", help="do not print utterances and estimates")
 
 
-def _seconds(text: str) -> float:
+# -- option values, for every command (plugins' commands too) ---------------------------------------------------------
+def positive_seconds(text: str) -> float:
+    """An argparse ``type=``: a finite number of seconds above 0 (nan, inf, 0 and negatives are usage errors)."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds > 0, got {text!r}")
     return value
+
+
+def in_range(settings: type, name: str, cast: Callable[[str], float] = float) -> Callable[[str], float]:
+    """An argparse ``type=`` taking a finite number within the ``min``/``max`` of the config field ``settings.name``,
+    so an option and the setting it stands for accept the same values."""
+    meta = next(f.metadata for f in dataclasses.fields(settings) if f.name == name)
+    low, high = meta["min"], meta["max"]
+
+    def parse(text: str) -> float:
+        try:
+            value = cast(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and low <= value <= high):
+            kind = "an integer" if cast is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {kind} from {low:g} to {high:g}, got {text!r}")
+        return value
+
+    return parse
 
 
 def _run_overrides(a: argparse.Namespace) -> list[str]:

@@ -63,8 +63,8 @@ def test_config_errors_are_one_line_with_exit_code_2(args: list[str], message: s
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--duration=-1"], "robot-runtime run: error: argument --duration: expected a number of seconds > 0, got '-1'"),
-    (["--duration=nan"], "robot-runtime run: error: argument --duration: expected a number of seconds > 0, got 'nan'"),
+    (["--duration=-1"], "robot-runtime run: error: argument --duration: expected a finite number of seconds > 0, got '-1'"),
+    (["--duration=nan"], "robot-runtime run: error: argument --duration: expected a finite number of seconds > 0, got 'nan'"),
     (["--source", ""], "robot-runtime: error: config.toml: [runtime] source '' is not a known source"),
 ])
 def test_run_options_out_of_range_are_refused_before_anything_starts(args: list[str], message: str):

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+import soundfile as sf
 
+from robot_runtime.cli import main
 from robot_runtime_plugins.hearing import plugin, stt
 
 AUDIO = Path(__file__).resolve().parents[1].parent / "shared" / "testdata" / "audio"
@@ -15,15 +17,18 @@ needs_data = pytest.mark.skipif(not AUDIO.is_dir(), reason=f"test data not found
 
 
 def cli(*argv: str) -> int:
-    """Parse like the runtime's CLI does with plugin commands, and run."""
-    parser = argparse.ArgumentParser(prog="robot-runtime")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for c in plugin.robot_runtime_commands():
-        p = sub.add_parser(c.name, help=c.help)
-        c.add_arguments(p)
-        p.set_defaults(func=c.run)
-    a = parser.parse_args(list(argv))
-    return a.func(a)
+    """Run like ``robot-runtime ...`` does, in-process: the runtime's CLI with the plugins' commands."""
+    try:
+        return main(list(argv))
+    except SystemExit as e:  # argparse's usage error
+        return int(e.code or 0)
+
+
+@pytest.fixture
+def silent_wav(tmp_path: Path) -> Path:
+    path = tmp_path / "silence.wav"
+    sf.write(path, np.zeros(16000, np.int16), 16000)
+    return path
 
 
 def test_the_plugin_contributes_both_commands_and_three_modules() -> None:
@@ -55,13 +60,34 @@ def test_bad_input_is_one_line_and_exit_2(command: str, tmp_path: Path, capsys) 
     for path in (tmp_path / "missing.wav", bad):
         assert cli(command, str(path)) == 2
         err = capsys.readouterr().err
-        assert err.count("\n") == 1 and str(path) in err and "Traceback" not in err
+        assert err.startswith("robot-runtime: error: ") and err.count("\n") == 1 and str(path) in err
 
 
-@needs_data
-def test_bad_numbers_are_one_line_and_exit_2(capsys) -> None:
-    assert cli("vad", str(AUDIO / "pyannote_sample.wav"), "--silence", "0") == 2
-    assert "--silence" in capsys.readouterr().err
+@pytest.mark.parametrize("command", ["vad", "transcribe"])
+def test_a_headerless_raw_file_is_one_line_and_exit_2(command: str, tmp_path: Path, capsys) -> None:
+    raw = tmp_path / "speech.RAW"
+    raw.write_bytes(np.zeros(8000, np.int16).tobytes())
+    assert cli(command, str(raw)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"robot-runtime: error: {raw}: headerless raw audio") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("command", "option", "value"), [
+    ("vad", "--silence", "0"), ("vad", "--silence", "nan"), ("vad", "--silence", "inf"),
+    ("vad", "--min-speech", "nan"), ("vad", "--min-speech", "inf"), ("vad", "--min-speech", "-1"),
+    ("transcribe", "--beam-size", "0"), ("transcribe", "--beam-size", "-1"), ("transcribe", "--beam-size", "1.5"),
+    ("transcribe", "--pad", "nan"), ("transcribe", "--pad", "inf"), ("transcribe", "--pad", "-1"),
+])
+def test_bad_numbers_are_usage_errors(command: str, option: str, value: str, silent_wav: Path, capsys) -> None:
+    assert cli(command, str(silent_wav), option, value) == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {option}: expected " in err and repr(value) in err and "Traceback" not in err
+
+
+def test_the_ends_of_the_ranges_are_accepted(silent_wav: Path, capsys) -> None:
+    assert cli("vad", str(silent_wav), "--silence", "0.02", "--min-speech", "0") == 0
+    assert cli("vad", str(silent_wav), "--silence", "30", "--min-speech", "10") == 0
+    assert capsys.readouterr().out == ""  # silence: no utterances
 
 
 @needs_data

@@ -264,3 +264,13 @@ def test_llm_addressee_command(capsys, tmp_path):
         speech_cli.run(args("--endpoint", "127.0.0.1:9", "hi"))
     with pytest.raises(UserError, match="cannot read"):
         speech_cli.run(args("--endpoint", "http://127.0.0.1:9", "--file", str(tmp_path / "missing.txt")))
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "0", "-1", "soon"])
+def test_llm_addressee_timeout_must_be_finite_and_positive(value, capsys):
+    from robot_runtime.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["llm-addressee", "--endpoint", "http://127.0.0.1:9", f"--timeout={value}", "hi"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"argument --timeout: expected a finite number of seconds > 0, got {value!r}" in err

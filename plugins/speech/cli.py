@@ -8,6 +8,7 @@ import json
 import os
 import sys
 
+from robot_runtime.cli import positive_seconds
 from robot_runtime.errors import UserError
 
 from .client import ChatClient, ChatError
@@ -21,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="default")
     p.add_argument("--api-key-env", default="OPENAI_API_KEY")
     p.add_argument("--speaker", default="a person", help="who speaks, as told to the model")
-    p.add_argument("--timeout", type=float, default=30.0, help="seconds per request")
+    p.add_argument("--timeout", type=positive_seconds, default=30.0, help="seconds per request")
 
 
 def _sentences(a: argparse.Namespace) -> list[str]:

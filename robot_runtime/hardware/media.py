@@ -101,6 +101,9 @@ def _read_soundfile(path: Path) -> tuple[np.ndarray, int] | None:
             data = f.read(dtype="float32", always_2d=True)
     except sf.LibsndfileError:
         return None
+    except TypeError:  # libsndfile's RAW format: it needs the rate and sample format, which the file cannot give
+        raise MediaError(f"{path}: headerless raw audio (no sample rate or format in the file); convert it to WAV "
+                         "first") from None
     except (RuntimeError, ValueError) as e:  # header readable, data not
         raise MediaError(f"{path}: corrupt or truncated audio ({_one_line(e)})") from None
     return data, rate
