@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from robot_runtime_plugins.vision.commands import main
-from robot_runtime_plugins.vision.mot import read_mot
+from robot_runtime_plugins.vision.mot import read_mot, track_sequence
 from robot_runtime_plugins.vision.sort import Sort, associate, iou_matrix
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "testdata"
@@ -103,6 +103,49 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path):
     assert code == 2 and "iou_threshold" in err
 
 
+@pytest.mark.parametrize("row", [
+    "inf,-1,10,10,20,20,0.9", "nan,-1,10,10,20,20,0.9", "1.5,-1,10,10,20,20,0.9", "0,-1,10,10,20,20,0.9",
+    "2,-1,nan,10,20,20,0.9", "2,-1,10,inf,20,20,0.9", "2,-1,10,10,inf,20,0.9", "2,-1,10,10,20,20,nan",
+    "2,-1,10,10,0,20,0.9",
+])
+def test_bad_numbers_are_one_line_naming_file_and_line(tmp_path, row):
+    det = tmp_path / "det.txt"
+    det.write_text(f"1,-1,10,10,20,20,0.9\n{row}\n")
+    code, out, err = run_track_mot(str(det))
+    assert code == 2 and out == "" and err.startswith(f"robot-runtime: error: {det}:2: ") and err.count("\n") == 1
+
+
+def every_frame(dets, tracker):
+    """The reference SORT's loop: one update for every frame from 1 to the last one with detections."""
+    for frame in range(1, max(dets) + 1):
+        for t in tracker.update(dets.get(frame, np.empty((0, 5)))):
+            yield frame, t.track_id, t.box
+
+
+@pytest.mark.parametrize(("max_age", "min_hits"), [(0, 1), (1, 3), (3, 3), (5, 6)])
+def test_gaps_without_detections_track_as_if_every_frame_were_run(max_age, min_hits):
+    rng = np.random.default_rng(max_age * 10 + min_hits)
+    frames = np.cumsum(rng.choice([1, 1, 1, 2, 4, 9], size=60)) + 2  # a leading gap, short and long gaps
+    dets = {int(f): np.array([[10 + 3 * f, 50, 40 + 3 * f, 110, 0.9], [300 - 2 * f, 80, 330 - 2 * f, 150, 0.8]])
+            for f in frames}
+    assert list(track_sequence(dets, Sort(max_age, min_hits))) == list(every_frame(dets, Sort(max_age, min_hits)))
+
+
+def test_a_huge_frame_number_does_not_run_every_empty_frame(tmp_path):
+    class CountingSort(Sort):
+        calls = 0
+
+        def update(self, dets):
+            self.calls += 1
+            assert self.calls < 100, "ran the empty frames of a gap one by one"
+            return super().update(dets)
+
+    box = [10.0, 10.0, 30.0, 30.0, 0.9]
+    dets = {f: np.array([box]) for f in (1, 2, 3, 10**11, 10**11 + 1)}
+    rows = list(track_sequence(dets, CountingSort(max_age=1, min_hits=1)))
+    assert [(f, tid) for f, tid, _ in rows] == [(1, 1), (2, 1), (3, 1), (10**11 + 1, 2)]  # a new track after the gap
+
+
 def test_iou_and_association():
     a = np.array([[0, 0, 10, 10], [20, 20, 30, 30]], dtype=float)
     b = np.array([[5, 0, 15, 10], [0, 0, 10, 10], [100, 100, 110, 110]], dtype=float)
@@ -159,7 +202,7 @@ def test_shrinking_area_is_clamped_instead_of_going_negative():
 
 def test_read_mot_groups_by_frame(tmp_path):
     f = tmp_path / "det.txt"
-    f.write_text("1,-1,10,20,30,40,0.5,-1,-1,-1\n3,-1,1,2,3,4,0.9,-1,-1,-1\n1,-1,0,0,1,1,1,-1,-1,-1\n")
+    f.write_text("1,-1,10,20,30,40,0.5,-1,-1,-1\n3.0,-1,1,2,3,4,0.9,-1,-1,-1\n1,-1,0,0,1,1,1,-1,-1,-1\n")
     d = read_mot(f)
     assert sorted(d) == [1, 3] and d[1].shape == (2, 5)
     assert d[1][0].tolist() == [10, 20, 40, 60, 0.5]

@@ -374,13 +374,40 @@ def test_perceive_video_one_line_per_frame():
     assert all(len(line["faces"]) == 1 for line in lines)
 
 
+@needs_data
+def test_perceive_reads_a_whole_video_to_its_end():
+    code, lines, err = perceive(str(CLIP), "--every", "100", "--detector", "haar", "--pose", "off")
+    assert code == 0 and [line["frame"] for line in lines] == [0, 100, 200], err
+
+
+@needs_data
+def test_perceive_reports_a_video_cut_mid_stream_as_the_file_source_does(tmp_path):
+    import av
+
+    whole, cut = tmp_path / "faststart.mp4", tmp_path / "halftrunc.mp4"  # the index first, so it survives the cut
+    with av.open(str(CLIP)) as src, av.open(str(whole), "w", options={"movflags": "faststart"}) as out:
+        stream = out.add_stream_from_template(src.streams.video[0])
+        for packet in src.demux(src.streams.video[0]):
+            if packet.dts is not None:
+                packet.stream = stream
+                out.mux(packet)
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    code, lines, err = perceive(str(cut), "--every", "100", "--detector", "haar", "--pose", "off")
+    assert code == 2 and [line["frame"] for line in lines] == [0, 100]  # the frames before the cut are printed
+    assert err.startswith(f"robot-runtime: error: {cut}: truncated video: ") and err.count("\n") == 1
+
+
 def test_perceive_bad_input_is_one_line_and_exit_code_2(tmp_path):
     code, _, err = perceive(str(tmp_path / "none.png"))
     assert code == 2 and "no such file" in err and err.count("\n") == 1
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(b"not a video")
     code, _, err = perceive(str(junk))
-    assert code == 2 and "not an image or a video" in err
+    assert code == 2 and "junk.mp4: not an image, and not a readable video" in err and err.count("\n") == 1
+    folder = tmp_path / "adir.mp4"
+    folder.mkdir()
+    code, _, err = perceive(str(folder))
+    assert code == 2 and err == f"robot-runtime: error: {folder}: is a directory, not an image or a video\n"
     if ASTRONAUT.exists():
         code, _, err = perceive(str(ASTRONAUT), "--detector", "yolo")
         assert code == 2 and "yolo_face_weights" in err and err.count("\n") == 1

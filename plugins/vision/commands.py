@@ -1,6 +1,7 @@
 """``robot-runtime perceive PATH`` and ``robot-runtime track-mot DET.txt``.
 
-Both print to stdout and raise :class:`VisionInputError` (a ``UserError``: one line, exit code 2) on bad input.
+Both print to stdout and raise :class:`VisionInputError` (a ``UserError``: one line, exit code 2) on bad input, or
+the file source's ``MediaError`` (a ``UserError`` too) for a video that breaks off after its first frames.
 :func:`main` runs either in-process with its own error handling, for tests and scripts.
 """
 
@@ -16,6 +17,7 @@ from typing import TextIO
 import numpy as np
 
 from robot_runtime.errors import UserError
+from robot_runtime.hardware.media import MediaError, open_video
 
 from .bodypose import POSE_ESTIMATORS
 from .faces import DETECTORS, FACE_RANGES, DetectorError
@@ -73,29 +75,28 @@ def add_perceive_args(p: argparse.ArgumentParser) -> None:
 
 
 def read_frames(path: str, every: int = 1) -> Iterator[tuple[int, np.ndarray]]:
-    """``(index, RGB image)`` of an image file (one frame) or of every ``every``-th frame of a video."""
+    """``(index, RGB image)`` of an image file (one frame) or of every ``every``-th frame of a video.
+
+    Videos are read as the file source reads them, so a cut or corrupt file fails the same way (a ``MediaError``
+    naming the file, once the frames that can be decoded have been given)."""
     import cv2
 
     p = Path(path)
+    if p.is_dir():
+        raise VisionInputError(f"{p}: is a directory, not an image or a video")
     if not p.is_file():
         raise VisionInputError(f"{p}: no such file")
     image = cv2.imread(str(p), cv2.IMREAD_COLOR)
     if image is not None:
         yield 0, cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
         return
-    cap = cv2.VideoCapture(str(p))
     try:
-        ok, frame = cap.read()
-        if not ok:
-            raise VisionInputError(f"{p}: not an image or a video OpenCV can read")
-        index = 0
-        while ok:
-            if index % every == 0:
-                yield index, cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-            index += 1
-            ok, frame = cap.read()
-    finally:
-        cap.release()
+        video = open_video(p)
+    except MediaError as e:
+        raise VisionInputError(f"{p}: not an image, and {str(e).removeprefix(f'{p}: ')}") from None
+    for index, (_, rgb) in enumerate(video):
+        if index % every == 0:
+            yield index, rgb
 
 
 def run_perceive(a: argparse.Namespace, out: TextIO | None = None) -> int:
