@@ -66,10 +66,11 @@ class Tap:
             self.rows.append((topic.name, msg, wall))
 
 
-async def run_once(source: str, video: str | None, audio: str | None, tap: Tap) -> float:
+async def run_once(source: str, video: str | None, audio: str | None, estimator: str, tap: Tap) -> float:
     data: dict[str, Any] = {
         "runtime": {"source": source, "clock": "fake", "plugins": PLUGINS, "dashboard": "off", "log_level": "warning"},
         "speech": {"template": "Okay."},
+        "addressee": {"estimator": estimator},
     }
     if source == "file":
         data["source"] = {"file": {k: v for k, v in (("video", video), ("audio", audio)) if v}}
@@ -152,13 +153,16 @@ def main() -> int:
     ap.add_argument("--video")
     ap.add_argument("--audio")
     ap.add_argument("--repeat", type=int, default=1, help="play the scene this many times")
+    ap.add_argument("--estimator", default="xae", choices=("xae", "geometric"),
+                    help="addressee estimator (default xae, the paper's network with the packaged checkpoint: the "
+                         "heavier path; config.toml's default is geometric)")
     a = ap.parse_args()
     if a.source == "file" and not (a.video or a.audio):
         print("bench_latency: --source file needs --video and/or --audio", file=sys.stderr)
         return 2
     logsetup.configure("warning")  # logs to stderr; stdout carries the figures
     tap = Tap()
-    walls = [asyncio.run(run_once(a.source, a.video, a.audio, tap)) for _ in range(max(1, a.repeat))]
+    walls = [asyncio.run(run_once(a.source, a.video, a.audio, a.estimator, tap)) for _ in range(max(1, a.repeat))]
     hop = asyncio.run(bus_hop_s())
     r = analyse(tap)
     for key, label in (("decision", "ended -> decision"), ("action", "ended -> first action"),
@@ -180,7 +184,7 @@ def main() -> int:
         "bus_hop_us": round(1e6 * hop, 2),
         "decision_hops_p95": None if d95 is None else round(d95 / hop, 1),
         "target_decision_ms_p95": 50.0, "meets_target": d95 is not None and d95 * 1000 < 50.0,
-        "source": a.source, "wall_s": round(sum(walls), 1),
+        "source": a.source, "estimator": a.estimator, "wall_s": round(sum(walls), 1),
     }
     print(json.dumps(result))
     return 0
