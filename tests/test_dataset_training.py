@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -158,8 +159,9 @@ def test_commands_refuse_bad_input_with_a_user_error(tmp_path):
         with pytest.raises(UserError, match="--device cuda: no CUDA device here"):
             c.run(p.parse_args([str(tmp_path / "ds"), "--device", "cuda", "--quiet"]))
     c, p = _command("dataset")
+    (tmp_path / "feat").mkdir()
     with pytest.raises(UserError, match="no interaction folders"):
-        c.run(p.parse_args(["from-features", str(tmp_path / "out"), str(tmp_path)]))
+        c.run(p.parse_args(["from-features", str(tmp_path / "out"), str(tmp_path / "feat")]))
     c, p = _command("score")
     with pytest.raises(UserError, match="no such session folder"):
         c.run(p.parse_args([str(tmp_path / "nothing")]))
@@ -171,8 +173,247 @@ def test_cli_exit_code_2_and_one_line(tmp_path, monkeypatch, capsys):
     from robot_runtime import plugins as pl
 
     monkeypatch.setattr(pl, "commands", robot_runtime_commands)
-    assert cli.main(["evaluate", str(tmp_path), "--seeds", "x"]) == 2
+    assert cli.main(["evaluate", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "robot-runtime: error: --seeds 'x': comma-separated integers"
+    assert err == (f"robot-runtime: error: {tmp_path}: not a dataset (no manifest.json); "
+                   "build one with `robot-runtime dataset`")
     assert cli.main(["score", str(tmp_path / "missing")]) == 2
     assert "no such session folder" in capsys.readouterr().err
+
+
+# -- bad input: one-line user errors naming the file, and nothing on disk destroyed ----------------------------------
+def _tree(folder):
+    return {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_builders_never_write_into_an_existing_dataset_or_an_input_folder(tmp_path, monkeypatch):
+    from robot_runtime_plugins.training.synthetic import write_learnable
+
+    monkeypatch.chdir(tmp_path)
+    write_features(tmp_path / "feat")
+    write_learnable(tmp_path / "ds", n_per_group=2, groups=1)
+    (tmp_path / "s1").mkdir()
+    (tmp_path / "s1" / "session.json").write_text("{}")
+    before = {**_tree(tmp_path / "feat"), **_tree(tmp_path / "ds"), **_tree(tmp_path / "s1")}
+    c, p = _command("dataset")
+    cases = [
+        (["from-features", "ds", "feat"], "ds: already exists and is not empty; choose a new folder"),
+        (["from-features", "feat/interaction01", "feat"], "already exists and is not empty"),
+        (["from-features", "feat/new", "feat"], "feat/new: lies inside the input folder feat"),
+        (["from-features", "feat", "feat"], "feat: already exists and is not empty"),
+        (["from-session", "ds", "s1", "--truth", "t.csv"], "ds: already exists and is not empty"),
+        (["from-session", "s1/new", "s1", "--truth", "t.csv"], "s1/new: lies inside the input folder s1"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(DatasetError, match=message):
+            c.run(p.parse_args(argv))
+    assert {**_tree(tmp_path / "feat"), **_tree(tmp_path / "ds"), **_tree(tmp_path / "s1")} == before
+    assert not (tmp_path / "feat" / "new").exists() and not (tmp_path / "s1" / "new").exists()
+    (tmp_path / "empty").mkdir()  # an empty folder is fine
+    assert c.run(p.parse_args(["from-features", str(tmp_path / "empty"), str(tmp_path / "feat")])) == 0
+    assert len(Dataset(tmp_path / "empty")) == 5
+
+
+def _break_dataset(folder, what):
+    import json
+
+    m = json.loads((folder / "manifest.json").read_text())
+    if what == "junk":
+        (folder / "manifest.json").write_bytes(b"\xff\xfe\x00junk")
+    elif what in ("list", "n", "groups", "version"):
+        if what == "n":
+            m["n"] = "x"
+        elif what == "groups":
+            del m["groups"]
+        elif what == "version":
+            m["version"] = 99
+        (folder / "manifest.json").write_text(json.dumps([m] if what == "list" else m))
+    elif what == "empty_labels":
+        (folder / "labels.npy").write_bytes(b"")
+    elif what in ("label", "group"):
+        name = f"{what}s.npy"
+        a = np.load(folder / name)
+        a[1] = 7
+        np.save(folder / name, a)
+    elif what == "nan_pose":
+        a = np.load(folder / "poses.npy")
+        a[2, 3, 4] = np.nan
+        np.save(folder / "poses.npy", a)
+
+
+@pytest.mark.parametrize("what, message", [
+    ("junk", r"manifest.json: not UTF-8 text"),
+    ("list", r"manifest.json: expected a JSON object, got a list"),
+    ("n", r"manifest.json: n must be the number of sequences, an integer >= 0 \(got 'x'\)"),
+    ("groups", r"manifest.json: groups must be a list of group names \(got None\)"),
+    ("version", r"manifest.json: version 99; this robot-runtime reads version 1"),
+    ("empty_labels", r"labels.npy: not a .npy array"),
+    ("label", r"labels.npy: row 1 holds 7, outside 0..2"),
+    ("group", r"groups.npy: row 1 holds 7, outside 0..1"),
+    ("nan_pose", r"poses.npy: row 2 holds NaN or infinite values"),
+])
+def test_broken_dataset_files_are_refused_naming_the_file(tmp_path, monkeypatch, capsys, what, message):
+    from robot_runtime import cli
+    from robot_runtime import plugins as pl
+    from robot_runtime_plugins.training.synthetic import write_learnable
+
+    write_learnable(tmp_path / "ds", n_per_group=3, groups=2)
+    _break_dataset(tmp_path / "ds", what)
+    with pytest.raises(DatasetError, match=message):
+        Dataset(tmp_path / "ds")
+    monkeypatch.setattr(pl, "commands", robot_runtime_commands)
+    ds, out = str(tmp_path / "ds"), str(tmp_path / "m.pt")
+    for argv in (["dataset", "info", ds], ["train", ds, "--out", out]):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("robot-runtime: error: ") and err.count("\n") == 1
+    assert not (tmp_path / "m.pt").exists()
+
+
+def _break_features(folder, what):
+    d = folder / "interaction01"
+    if what == "empty_faces":
+        (d / "faces.npy").write_bytes(b"")
+    elif what == "junk_csv":
+        (d / "frames.csv").write_bytes(b"frame,time,utterance,addressee\n\xff\xfe,1,,\n")
+    elif what == "nan_pose":
+        a = np.load(d / "poses.npy")
+        a[7, 3] = np.nan
+        np.save(d / "poses.npy", a)
+    else:
+        lines = (d / "frames.csv").read_text().splitlines()
+        lines[4] = "4,nan,1,LEFT,1" if what == "nan_time" else "2,0.16"
+        (d / "frames.csv").write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("what, message", [
+    ("empty_faces", r"interaction01/faces.npy: not a .npy array"),
+    ("junk_csv", r"interaction01/frames.csv: not UTF-8 text"),
+    ("nan_pose", r"interaction01/poses.npy: row 7 holds NaN or infinite values"),
+    ("nan_time", r"interaction01/frames.csv line 5: time 'nan' is not a finite number"),
+    ("short_row", r"interaction01/frames.csv line 5: 2 columns, the header has 5"),
+])
+def test_broken_feature_files_are_refused_naming_the_file_and_line(tmp_path, what, message):
+    write_features(tmp_path / "feat")
+    _break_features(tmp_path / "feat", what)
+    with pytest.raises(DatasetError, match=message):
+        build_from_features(tmp_path / "feat")
+
+
+@pytest.mark.parametrize("toml, message", [
+    ('[optim.face]\nlr = "x"', r"\[optim.face\]: lr = 'x': expected a number > 0"),
+    ('[optim.pose]\noptimizer = 1', r"\[optim.pose\]: optimizer = 1: expected one of rmsprop, adam, sgd"),
+    ('[train]\nepochs = "x"', r"\[train\]: epochs = 'x': expected an integer >= 1"),
+    ('[train]\nseed = "x"', r"\[train\]: seed = 'x': expected an integer >= 0"),
+    ('[train]\nbatch_size = 1.5', r"\[train\]: batch_size = 1.5: expected an integer >= 1"),
+    ('[train]\ndevice = 1', r"\[train\]: device = 1: expected cpu or cuda"),
+    ('[train]\nthreads = -1', r"\[train\]: threads = -1: expected an integer >= 0"),
+    ('[train]\nepoch = 3', r"\[train\]: unknown key 'epoch'"),
+    ('[augment]\nflip = "x"', r"\[augment\]: flip = 'x': expected a probability in \[0, 1\]"),
+    ('[augment]\nflip = 5.0', r"\[augment\]: flip = 5.0: expected a probability in \[0, 1\]"),
+    ('[augment]\nrotation_deg = -3', r"\[augment\]: rotation_deg = -3: expected"),
+    ('[augment]\nenabled = 1', r"\[augment\]: enabled = 1: expected true or false"),
+    ('train = 1', r"\[train\]: expected a table of settings, got 1"),
+    ('optim = 1', r"optim must be tables \[optim.PART\], got 1"),
+    ('[optim]\nface = 1', r"\[optim.face\]: expected a table of settings, got 1"),
+])
+def test_training_config_values_are_checked_naming_the_file_and_key(tmp_path, toml, message):
+    from robot_runtime_plugins.training.train import TrainError, load_config
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(toml + "\n")
+    with pytest.raises(TrainError, match=message) as e:
+        load_config(cfg)
+    assert str(e.value).startswith(f"training config {cfg}")
+
+
+def test_training_config_that_is_a_folder_or_not_text_is_refused(tmp_path):
+    from robot_runtime_plugins.training.train import TrainError, load_config
+
+    (tmp_path / "adir.toml").mkdir()
+    with pytest.raises(TrainError, match=r"adir.toml: is a folder, not a file"):
+        load_config(tmp_path / "adir.toml")
+    (tmp_path / "j.toml").write_bytes(b"\xff\xfe junk")
+    with pytest.raises(TrainError, match=r"j.toml: not UTF-8 text"):
+        load_config(tmp_path / "j.toml")
+    ok = load_config(None, "xae", {"epochs": 2, "seed": 4})
+    assert (ok.epochs, ok.seed, ok.augment.flip) == (2, 4, 0.5)
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "ds", "--seed", "-1"], ["train", "ds", "--epochs", "0"], ["train", "ds", "--device", "gpu"],
+    ["train", "ds", "--batch-size", "0"],
+    ["evaluate", "ds", "--seeds", "-1"], ["evaluate", "ds", "--seeds", "0,x"], ["evaluate", "ds", "--seeds", ","],
+    ["dataset", "from-session", "out", "s1", "--detector", "bogus"],
+    ["dataset", "from-session", "out", "s1", "--pose", "x"],
+])
+def test_bad_option_values_are_refused_when_parsing(argv, capsys):
+    _, p = _command(argv[0])
+    with pytest.raises(SystemExit) as e:
+        p.parse_args(argv[1:])
+    assert e.value.code == 2 and "error: argument --" in capsys.readouterr().err
+    assert _command("evaluate")[1].parse_args(["ds", "--seeds", "0, 3"]).seeds == [0, 3]
+
+
+def test_output_paths_are_checked_before_any_training(tmp_path, monkeypatch):
+    from robot_runtime_plugins.training import evaluate, train
+    from robot_runtime_plugins.training.synthetic import write_learnable
+
+    def no_training(*a, **k):
+        raise AssertionError("trained before checking the output paths")
+
+    monkeypatch.setattr(train, "fit", no_training)
+    monkeypatch.setattr(evaluate, "leave_one_group_out", no_training)
+    write_learnable(tmp_path / "ds", n_per_group=2, groups=2)
+    (tmp_path / "adir.txt").mkdir()
+    (tmp_path / "junk.txt").write_text("x")
+    ds = str(tmp_path / "ds")
+    cases = [
+        ("train", ["--out", "adir.txt"], r"--out .*adir.txt: is a folder; give a file"),
+        ("train", ["--out", "junk.txt/x.pt"], r"--out .*junk.txt/x.pt: .*junk.txt is a file, not a folder"),
+        ("train", ["--out", "/proc/x.pt"], r"--out /proc/x.pt: cannot create a file in /proc"),
+        ("train", ["--curves", "adir.txt"], r"--curves .*adir.txt: is a folder; give a file"),
+        ("train", ["--curves", "x.jpgx"], r"--curves .*x.jpgx: not an image format matplotlib writes; use .*\.png"),
+        ("train", ["--out", "m.pt", "--curves", "curves"], r"--curves .*curves: not an image format"),
+        ("evaluate", ["--out", "junk.txt"], r"--out .*junk.txt: is a file; give a folder"),
+        ("evaluate", ["--out", "/proc/ev"], r"--out /proc/ev: cannot create a file in /proc"),
+    ]
+    for name, opts, message in cases:
+        if "/proc" in opts[1] and not Path("/proc/self").exists():
+            continue
+        opts = [o if o.startswith(("-", "/")) else str(tmp_path / o) for o in opts]
+        c, p = _command(name)
+        with pytest.raises(DatasetError, match=message):
+            c.run(p.parse_args([ds, "--quiet", *opts]))
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_evaluate_prints_its_results_before_writing_files(tmp_path, monkeypatch, capsys):
+    from robot_runtime_plugins.training import evaluate, metrics
+    from robot_runtime_plugins.training.evaluate import Evaluation, Fold
+    from robot_runtime_plugins.training.synthetic import write_learnable
+
+    ev = Evaluation("xae", [Fold(0, "g0", 2, 0.5, 0.5)], {0: 0.5})
+    monkeypatch.setattr(evaluate, "leave_one_group_out", lambda *a, **k: ev)
+
+    def disk_full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(metrics, "save_confusion_png", disk_full)
+    write_learnable(tmp_path / "ds", n_per_group=2, groups=2)
+    c, p = _command("evaluate")
+    with pytest.raises(OSError):
+        c.run(p.parse_args([str(tmp_path / "ds"), "--out", str(tmp_path / "ev"), "--json", "--quiet"]))
+    assert '"weighted_f1_mean": 0.5' in capsys.readouterr().out
+
+
+def test_a_checkpoint_whose_weights_are_not_finite_is_not_written(tmp_path):
+    from robot_runtime_plugins.addressee.models import build_named
+    from robot_runtime_plugins.training.train import TrainError, save_trained
+
+    model = build_named("m2")
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    with pytest.raises(TrainError, match=r"training diverged: the weights are NaN or infinite .*m2.pt not written"):
+        save_trained(model, tmp_path / "m2.pt", {})
+    assert not (tmp_path / "m2.pt").exists()

@@ -75,3 +75,66 @@ def test_a_session_without_ground_truth_is_refused(tmp_path):
     write_session(tmp_path / "s")
     with pytest.raises(DatasetError, match="no ground truth"):
         score_session(tmp_path / "s")
+
+
+@pytest.mark.parametrize("content, message", [
+    (b'{"format": 1, "ori', r"session.json: damaged"),
+    (b"\xff\xfe\x00junk", r"session.json: damaged"),
+    (b"[1, 2]", r"session.json: damaged"),
+    (b'{"format": 1, "origin": "x"}', r"session.json: damaged"),
+    (b'{"format": 1, "origin": NaN}', r"session.json: damaged"),
+    (b'{"format": 7, "origin": 0.0}', r"session.json: recording format 7 is not one this version reads"),
+])
+def test_a_broken_session_json_is_refused_naming_it(tmp_path, content, message):
+    """The same check as replay's (robot_runtime.hardware.recording.session_origin), for score and the builder."""
+    from robot_runtime.errors import UserError
+    from robot_runtime_plugins.training.from_session import build_from_session
+
+    csv = write_session(tmp_path / "s")
+    (tmp_path / "s" / "session.json").write_bytes(content)
+    with pytest.raises(UserError, match=message):
+        score_session(tmp_path / "s", csv)
+    with pytest.raises(UserError, match=message):
+        build_from_session(tmp_path / "s", csv)
+
+
+def test_a_broken_truth_csv_is_refused_naming_it(tmp_path):
+    csv = write_session(tmp_path / "s")
+    csv.write_bytes(b"utterance_start,utterance_end,addressee\n\xff\xfe,1,ROBOT\n")
+    with pytest.raises(DatasetError, match=r"s.csv: not UTF-8 text"):
+        score_session(tmp_path / "s", csv)
+    csv.write_text("utterance_start,utterance_end,addressee\n1.0,2.0,ROBOT\nnan,3.1,LEFT\n")
+    with pytest.raises(DatasetError, match=r"s.csv row 2: utterance_start/utterance_end must be finite numbers"):
+        score_session(tmp_path / "s", csv)
+
+
+def test_a_message_that_lacks_a_payload_field_is_refused_naming_the_log(tmp_path):
+    from robot_runtime_plugins.training.from_session import build_from_session
+
+    csv = write_session(tmp_path / "s")
+    log = tmp_path / "s" / "messages.jsonl"
+    lines = log.read_text().splitlines()
+    first = json.loads(lines[0])
+    del first["payload"]["onset"]
+    log.write_text("\n".join([json.dumps(first), *lines[1:]]) + "\n")
+    with pytest.raises(DatasetError, match=r"s/messages.jsonl: a message lacks the field 'onset'"):
+        score_session(tmp_path / "s", csv)
+    with pytest.raises(DatasetError, match=r"s/messages.jsonl: a message lacks the field 'onset'"):
+        build_from_session(tmp_path / "s", csv)
+
+
+def test_score_checks_its_out_folder_before_scoring(tmp_path, capsys):
+    import argparse
+
+    from robot_runtime_plugins.training.plugin import robot_runtime_commands
+
+    csv = write_session(tmp_path / "s")
+    c = next(c for c in robot_runtime_commands() if c.name == "score")
+    p = argparse.ArgumentParser()
+    c.add_arguments(p)
+    (tmp_path / "junk.txt").write_text("x")
+    with pytest.raises(DatasetError, match=r"--out .*junk.txt: is a file; give a folder"):
+        c.run(p.parse_args([str(tmp_path / "s"), "--truth", str(csv), "--out", str(tmp_path / "junk.txt")]))
+    assert capsys.readouterr().out == ""
+    assert c.run(p.parse_args([str(tmp_path / "s"), "--truth", str(csv), "--out", str(tmp_path / "sc")])) == 0
+    assert "final_estimate" in capsys.readouterr().out and (tmp_path / "sc" / "confusion_corrected.png").is_file()

@@ -18,6 +18,8 @@ Arrays are opened with ``mmap_mode="r"``: a training batch reads only its own ro
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +53,8 @@ ARRAYS: dict[str, tuple[str, tuple[int, ...]]] = {  # name -> (dtype, shape per 
 
 
 class DatasetError(UserError):
-    """A dataset folder or builder input that cannot be used; the message names the file and the problem."""
+    """A dataset folder, builder input or output path that cannot be used; the message names the file and the
+    problem."""
 
 
 def label_index(name: str, where: str = "") -> int:
@@ -122,9 +125,95 @@ class Sequences:
         return len(self.labels)
 
 
+def read_text(path: str | Path) -> str:
+    """A UTF-8 text file's contents; a missing file, a folder or bytes that are not UTF-8 are a DatasetError."""
+    path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a folder, not a file")
+    if not path.is_file():
+        raise DatasetError(f"{path}: not found")
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetError(f"{path}: not UTF-8 text (byte {e.start})") from None
+
+
+def read_json_object(path: str | Path) -> dict[str, Any]:
+    """A JSON file that must hold one object; anything else is a DatasetError naming the file."""
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: not valid JSON ({e.msg}, line {e.lineno})") from None
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got a {type(data).__name__}")
+    return data
+
+
+def load_npy(path: Path, dtype: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """A memory-mapped ``.npy`` of this dtype and shape (None: any length there); else a DatasetError naming it."""
+    if not path.is_file():
+        raise DatasetError(f"{path}: not found")
+    try:
+        a = np.load(path, mmap_mode="r")
+    except (ValueError, EOFError, OSError) as e:
+        raise DatasetError(f"{path}: not a .npy array ({e or 'empty or truncated'})") from None
+    if a.dtype != np.dtype(dtype) or len(a.shape) != len(shape) or any(
+            want is not None and got != want for got, want in zip(a.shape, shape)):
+        want = ", ".join("N" if w is None else str(w) for w in shape)
+        raise DatasetError(f"{path}: {a.dtype} {a.shape}, expected {dtype} ({want})")
+    return a
+
+
+def check_finite(a: np.ndarray, path: Path, chunk: int = 65536) -> None:
+    """Refuse NaN and infinite values, naming the file and the first bad row (counted from 0)."""
+    for s in range(0, len(a), chunk):
+        ok = np.isfinite(np.asarray(a[s:s + chunk])).reshape(min(chunk, len(a) - s), -1).all(1)
+        if not ok.all():
+            raise DatasetError(f"{path}: row {s + int(np.argmin(ok))} holds NaN or infinite values")
+
+
+def check_new_folder(out: str | Path, inputs: Iterable[str | Path] = ()) -> Path:
+    """The output folder of a builder: it must be new (or empty) and lie outside every input folder, so that
+    building never overwrites a dataset or the inputs. Checked before any work."""
+    out = Path(out)
+    if out.exists() and not (out.is_dir() and not any(out.iterdir())):
+        raise DatasetError(f"{out}: already exists and is not empty; choose a new folder")
+    real = Path(os.path.realpath(out))
+    for src in inputs:
+        s = Path(os.path.realpath(src))
+        if real == s or s in real.parents:
+            raise DatasetError(f"{out}: lies inside the input folder {src}; choose a folder outside it")
+    return out
+
+
+def check_output(path: str | Path, option: str, folder: bool = False, image: bool = False) -> Path:
+    """Refuse, before any work, an output path that cannot be written: a folder where a file is wanted (or the
+    reverse), a file where a parent folder should be, a place not writable, an image format matplotlib lacks."""
+    path = Path(path)
+    want, other = ("folder", "file") if folder else ("file", "folder")
+    if path.exists() and path.is_dir() != folder:
+        raise DatasetError(f"{option} {path}: is a {other}; give a {want}")
+    if image:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        formats = ", ".join(f".{f}" for f in sorted(FigureCanvasAgg.get_supported_filetypes()))
+        if path.suffix.lower() not in formats.split(", "):
+            raise DatasetError(f"{option} {path}: not an image format matplotlib writes; use one of {formats}")
+    start = path if folder else path.parent
+    base = next(p for p in (start, *start.parents) if p.exists())
+    if not base.is_dir():
+        raise DatasetError(f"{option} {path}: {base} is a file, not a folder")
+    try:
+        tempfile.TemporaryFile(dir=base).close()
+    except OSError as e:
+        raise DatasetError(f"{option} {path}: cannot create a file in {base} ({e.strerror})") from None
+    return path
+
+
 def write_dataset(folder: str | Path, seqs: Sequences, source: str, extra: dict[str, Any] | None = None,
                   padding: str = PADDING) -> Path:
-    """Write ``seqs`` as a dataset folder (replacing the arrays of one already there)."""
+    """Write ``seqs`` as a dataset folder (replacing the arrays of one already there; the commands call
+    :func:`check_new_folder` first)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     names = sorted(set(seqs.groups), key=lambda g: (seqs.groups.index(g)))
@@ -159,28 +248,32 @@ class Dataset:
         mpath = self.folder / "manifest.json"
         if not mpath.is_file():
             raise DatasetError(f"{self.folder}: not a dataset (no manifest.json); build one with `robot-runtime dataset`")
-        try:
-            self.manifest: dict[str, Any] = json.loads(mpath.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"{mpath}: not valid JSON ({e.msg}, line {e.lineno})") from None
-        if self.manifest.get("format") != FORMAT:
-            raise DatasetError(f"{mpath}: format {self.manifest.get('format')!r}, expected {FORMAT!r}")
-        if list(self.manifest.get("classes", [])) != list(CLASSES):
-            raise DatasetError(f"{mpath}: classes {self.manifest.get('classes')} differ from {list(CLASSES)}")
+        self.manifest: dict[str, Any] = read_json_object(mpath)
+        m = self.manifest
+        if m.get("format") != FORMAT:
+            raise DatasetError(f"{mpath}: format {m.get('format')!r}, expected {FORMAT!r}")
+        if m.get("version") != VERSION:
+            raise DatasetError(f"{mpath}: version {m.get('version')!r}; this robot-runtime reads version {VERSION}")
+        if m.get("classes") != list(CLASSES):
+            raise DatasetError(f"{mpath}: classes {m.get('classes')} differ from {list(CLASSES)}")
+        n = m.get("n")
+        if type(n) is not int or n < 0:
+            raise DatasetError(f"{mpath}: n must be the number of sequences, an integer >= 0 (got {n!r})")
+        groups = m.get("groups")
+        if not isinstance(groups, list) or not all(isinstance(g, str) for g in groups):
+            raise DatasetError(f"{mpath}: groups must be a list of group names (got {groups!r})")
+        self.group_names: list[str] = list(groups)
         self.arrays: dict[str, np.ndarray] = {}
-        n = int(self.manifest.get("n", -1))
         for name, (dtype, shape) in ARRAYS.items():
-            p = self.folder / f"{name}.npy"
-            if not p.is_file():
-                raise DatasetError(f"{self.folder}: missing {name}.npy")
-            try:
-                a = np.load(p, mmap_mode="r")
-            except ValueError as e:
-                raise DatasetError(f"{p}: not a .npy array ({e})") from None
-            if a.dtype != np.dtype(dtype) or a.shape != (n, *shape):
-                raise DatasetError(f"{p}: {a.dtype} {a.shape}, expected {dtype} {(n, *shape)}")
-            self.arrays[name] = a
-        self.group_names: list[str] = list(self.manifest["groups"])
+            self.arrays[name] = load_npy(self.folder / f"{name}.npy", dtype, (n, *shape))
+        for name, top in (("labels", len(CLASSES)), ("groups", len(groups))):
+            a = self.arrays[name]
+            bad = np.flatnonzero((a < 0) | (a >= top))
+            if len(bad):
+                raise DatasetError(f"{self.folder / f'{name}.npy'}: row {bad[0]} holds {a[bad[0]]}, "
+                                   f"outside 0..{top - 1}")
+        for name in ("poses", "times"):
+            check_finite(self.arrays[name], self.folder / f"{name}.npy")
         self.index = np.arange(n) if index is None else np.asarray(index, np.int64)
 
     def __len__(self) -> int:

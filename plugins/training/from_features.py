@@ -13,13 +13,15 @@ blocks like recorded sessions.
 from __future__ import annotations
 
 import csv
+import io
+import math
 from pathlib import Path
 
 import numpy as np
 
 from robot_runtime.topics import CLASSES
 
-from .dataset import CROP, POSE_DIM, DatasetError, Frames, Sequences
+from .dataset import CROP, POSE_DIM, DatasetError, Frames, Sequences, check_finite, load_npy, read_text
 
 
 def build_from_features(root: str | Path, seqs: Sequences | None = None) -> tuple[Sequences, dict[str, int]]:
@@ -33,8 +35,9 @@ def build_from_features(root: str | Path, seqs: Sequences | None = None) -> tupl
     seqs = seqs if seqs is not None else Sequences()
     skipped = {"other_label": 0}
     for folder in folders:
-        faces = _load(folder / "faces.npy", "uint8", (CROP, CROP, 3))
-        poses = _load(folder / "poses.npy", "float32", (POSE_DIM,))
+        faces = load_npy(folder / "faces.npy", "uint8", (None, CROP, CROP, 3))
+        poses = load_npy(folder / "poses.npy", "float32", (None, POSE_DIM))
+        check_finite(poses, folder / "poses.npy")
         rows = _rows(folder / "frames.csv")
         if not (len(rows) == len(faces) == len(poses)):
             raise DatasetError(f"{folder}: frames.csv has {len(rows)} rows, faces.npy {len(faces)}, poses.npy {len(poses)}")
@@ -54,36 +57,31 @@ def build_from_features(root: str | Path, seqs: Sequences | None = None) -> tupl
                 continue
             uid = int(u) if u.lstrip("-").isdigit() else n
             seqs.add_utterance(Frames(
-                folder.name, uid, CLASSES.index(labels[u]), [float(rows[i]["time"]) for i in idx],
+                folder.name, uid, CLASSES.index(labels[u]), [rows[i]["time"] for i in idx],
                 [faces[i] if rows[i]["face"] else None for i in idx], [poses[i] for i in idx]))
     return seqs, skipped
 
 
-def _load(path: Path, dtype: str, shape: tuple[int, ...]) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"{path} not found")
-    try:
-        a = np.load(path, mmap_mode="r")
-    except ValueError as e:
-        raise DatasetError(f"{path}: not a .npy array ({e})") from None
-    if a.dtype != np.dtype(dtype) or a.shape[1:] != shape:
-        raise DatasetError(f"{path}: {a.dtype} {a.shape}, expected {dtype} (F, {', '.join(map(str, shape))})")
-    return a
-
-
 def _rows(path: Path) -> list[dict[str, object]]:
     out: list[dict[str, object]] = []
-    with open(path, encoding="utf-8", newline="") as f:
-        reader = csv.DictReader(f)
-        need = {"frame", "time", "utterance", "addressee"}
-        if reader.fieldnames is None or not need <= set(reader.fieldnames):
-            raise DatasetError(f"{path}: needs the header frame,time,utterance,addressee[,face]")
-        for n, r in enumerate(reader, start=2):
-            try:
-                float(r["time"])
-            except (TypeError, ValueError):
-                raise DatasetError(f"{path} line {n}: time {r['time']!r} is not a number") from None
-            face = (r.get("face") or "1").strip()
-            out.append({"time": r["time"], "utterance": (r["utterance"] or "").strip(),
-                        "addressee": r["addressee"] or "", "face": face not in ("0", "false", "False")})
+    reader = csv.reader(io.StringIO(read_text(path), newline=""))
+    header = [h.strip() for h in next(reader, [])]
+    if not {"frame", "time", "utterance", "addressee"} <= set(header):
+        raise DatasetError(f"{path}: needs the header frame,time,utterance,addressee[,face]")
+    for row in reader:
+        if not row:
+            continue
+        where = f"{path} line {reader.line_num}"
+        if len(row) != len(header):
+            raise DatasetError(f"{where}: {len(row)} columns, the header has {len(header)}")
+        r = dict(zip(header, row))
+        try:
+            t = float(r["time"])
+        except ValueError:
+            raise DatasetError(f"{where}: time {r['time']!r} is not a number") from None
+        if not math.isfinite(t):
+            raise DatasetError(f"{where}: time {r['time']!r} is not a finite number")
+        face = (r.get("face") or "1").strip()
+        out.append({"time": t, "utterance": r["utterance"].strip(), "addressee": r["addressee"],
+                    "face": face not in ("0", "false", "False")})
     return out

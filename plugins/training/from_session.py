@@ -17,6 +17,7 @@ the image centre (the addressee module's own fallback).
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,12 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from robot_runtime.hardware.recording import session_origin
 from robot_runtime.topics import PERCEPTION, SPEAKER, Box, Perception, Person
 
-from .dataset import RATE_HZ, DatasetError, Frames, Sequences
+from .dataset import RATE_HZ, DatasetError, Frames, Sequences, read_text
 from .truth import (
-    TrueUtterance, match_recorded, operator_truth, read_truth_csv, recorded_utterances, session_events,
-    session_origin,
+    TrueUtterance, match_recorded, message_fields, operator_truth, read_truth_csv, recorded_utterances,
+    session_events,
 )
 
 
@@ -45,13 +47,12 @@ def _frame_times(folder: Path) -> list[float]:
     p = folder / "frames.csv"
     if not (folder / "video.mp4").is_file() or not p.is_file():
         raise DatasetError(f"{folder}: the recording has no video (video.mp4 and frames.csv)")
-    with open(p, encoding="utf-8", newline="") as f:
-        out = []
-        for row in csv.DictReader(f):
-            try:
-                out.append(float(row["time"]))
-            except (KeyError, TypeError, ValueError):
-                break
+    out = []
+    for row in csv.DictReader(io.StringIO(read_text(p), newline="")):
+        try:
+            out.append(float(row["time"]))
+        except (KeyError, TypeError, ValueError):
+            break
     return out
 
 
@@ -87,12 +88,11 @@ def recorded_perception(folder: Path, events: list[dict[str, Any]], origin: floa
         return []
     _frame_times(folder)  # the video must be there
     index = []
-    with open(folder / "frames.csv", encoding="utf-8", newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                index.append(int(row["index"]))
-            except (KeyError, TypeError, ValueError):
-                break
+    for row in csv.DictReader(io.StringIO(read_text(folder / "frames.csv"), newline="")):
+        try:
+            index.append(int(row["index"]))
+        except (KeyError, TypeError, ValueError):
+            break
     out = []
     for (_, image), frame_index in zip(VideoReader(folder / "video.mp4", strict=False), index):
         rec = records.get(frame_index)
@@ -201,18 +201,19 @@ def build_from_session(folder: str | Path, truth: str | Path | None = None, grou
         raise DatasetError(f"{folder}: no such recording folder")
     origin = session_origin(folder)
     events = session_events(folder)
-    if truth is not None:
-        utts = read_truth_csv(truth)
-    else:
-        utts = operator_truth(events, origin, f"{folder}/messages.jsonl: ")
-        if not utts:
-            raise DatasetError(f"{folder}: no ground truth: pass --truth CSV or label utterances from the dashboard")
-    speakers = recorded_speakers(events, origin)
-    by_truth: dict[int, RecordedSpeaker] = {}
-    for uid, t in match_recorded(utts, recorded_utterances(events, origin)).items():
-        if uid in speakers:
-            by_truth.setdefault(t.utterance, speakers[uid])
-    frames = [] if rerun else recorded_perception(folder, events, origin)
+    with message_fields(folder / "messages.jsonl"):
+        if truth is not None:
+            utts = read_truth_csv(truth)
+        else:
+            utts = operator_truth(events, origin, f"{folder}/messages.jsonl: ")
+            if not utts:
+                raise DatasetError(f"{folder}: no ground truth: pass --truth CSV or label utterances from the dashboard")
+        speakers = recorded_speakers(events, origin)
+        by_truth: dict[int, RecordedSpeaker] = {}
+        for uid, t in match_recorded(utts, recorded_utterances(events, origin)).items():
+            if uid in speakers:
+                by_truth.setdefault(t.utterance, speakers[uid])
+        frames = [] if rerun else recorded_perception(folder, events, origin)
     same_tracks = bool(frames)
     if not frames:
         frames = list(perceive_video(folder, perception))

@@ -14,12 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from robot_runtime.hardware.recording import session_origin
 from robot_runtime.topics import CLASSES, DECISION, ESTIMATE
 
 from .dataset import DatasetError
 from .metrics import confusion, per_class, save_confusion_png, weighted_f1
 from .truth import (
-    match_recorded, operator_truth, read_truth_csv, recorded_utterances, session_events, session_origin,
+    TrueUtterance, match_recorded, message_fields, operator_truth, read_truth_csv, recorded_utterances, session_events,
 )
 
 ROBOT = CLASSES.index("ROBOT")
@@ -48,7 +49,15 @@ def score_session(folder: str | Path, truth: str | Path | None = None) -> dict[s
         raise DatasetError(f"{folder}: no such session folder")
     origin = session_origin(folder)
     events = session_events(folder)
-    utts = read_truth_csv(truth) if truth is not None else operator_truth(events, origin, f"{folder}/messages.jsonl: ")
+    utts = read_truth_csv(truth) if truth is not None else None
+    with message_fields(folder / "messages.jsonl"):
+        return _score(folder, origin, events, utts)
+
+
+def _score(folder: Path, origin: float, events: list[dict[str, Any]],
+           utts: list[TrueUtterance] | None) -> dict[str, Any]:
+    if utts is None:
+        utts = operator_truth(events, origin, f"{folder}/messages.jsonl: ")
     if not utts:
         raise DatasetError(f"{folder}: no ground truth: pass --truth CSV or label utterances from the dashboard")
     label_of = {uid: t.label for uid, t in match_recorded(utts, recorded_utterances(events, origin)).items()}

@@ -26,7 +26,7 @@ from robot_runtime_plugins.addressee.checkpoint import TRUE_STATS, save_checkpoi
 from robot_runtime_plugins.addressee.models import VARIANTS, AddresseeNet, build_named
 
 from .augment import AugmentConfig, augment
-from .dataset import Dataset
+from .dataset import Dataset, read_text
 from .metrics import save_figure
 
 PARTS = ("face", "pose", "fusion", "temporal")
@@ -84,56 +84,89 @@ def default_config(network: str) -> TrainConfig:
     return TrainConfig(network=network, epochs=8 if vit else 15, optim=optim)
 
 
-def _typed(cls: type, table: dict[str, Any], where: str) -> dict[str, Any]:
-    known = {f.name: f for f in fields(cls)}
+# Each setting's allowed range (its type is its default's); the message says what is allowed.
+RULES: dict[str, tuple[Any, str]] = {
+    "network": (lambda v: v in VARIANTS, f"one of {', '.join(VARIANTS)}"),
+    "epochs": (lambda v: v >= 1, "an integer >= 1"),
+    "batch_size": (lambda v: v >= 1, "an integer >= 1"),
+    "seed": (lambda v: v >= 0, "an integer >= 0"),
+    "threads": (lambda v: v >= 0, "an integer >= 0"),
+    "device": (lambda v: v == "cpu" or v.startswith("cuda"), "cpu or cuda"),
+    "optimizer": (lambda v: v in OPTIMIZERS, f"one of {', '.join(OPTIMIZERS)}"),
+    "lr": (lambda v: 0 < v < math.inf, "a number > 0"),
+    "gamma": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
+    "brightness": (lambda v: 0 <= v < math.inf, "a number >= 0"),
+    "contrast": (lambda v: 0 <= v < math.inf, "a number >= 0"),
+    "saturation": (lambda v: 0 <= v < math.inf, "a number >= 0"),
+    "hue": (lambda v: 0 <= v <= 0.5, "a number in [0, 0.5]"),
+    "rotation_deg": (lambda v: 0 <= v <= 180, "a number of degrees in [0, 180]"),
+    "blur_kernel": (lambda v: v >= 1 and v % 2 == 1, "an odd integer >= 1"),
+    "blur_sigma": (lambda v: len(v) == 2 and 0 < v[0] <= v[1] < math.inf, "two numbers [low, high], 0 < low <= high"),
+    "pose_shift": (lambda v: 0 <= v < math.inf, "a number >= 0"),
+    "flip": (lambda v: 0 <= v <= 1, "a probability in [0, 1]"),
+    "enabled": (lambda v: True, "true or false"),
+}
+
+
+def _of_type(v: Any, default: Any) -> Any:
+    """``v`` as the type of ``default`` (an int is a float too), or None if it is not one."""
+    if isinstance(default, bool) or isinstance(v, bool):
+        return v if isinstance(v, bool) and isinstance(default, bool) else None
+    if isinstance(default, float):
+        return float(v) if isinstance(v, (int, float)) else None
+    if isinstance(default, tuple):
+        items = [_of_type(x, d) for x, d in zip(v, default)] if isinstance(v, (list, tuple)) else [None]
+        return tuple(items) if None not in items and len(v) == len(default) else None
+    return v if isinstance(v, type(default)) else None
+
+
+def _typed(cls: type, table: Any, where: str) -> dict[str, Any]:
+    """Check one config table against ``cls``'s fields: known keys, each value of its default's type and in range."""
+    if not isinstance(table, dict):
+        raise TrainError(f"{where}: expected a table of settings, got {table!r}")
+    defaults = {f.name: getattr(cls(), f.name) for f in fields(cls) if f.name not in ("optim", "augment")}
     out = {}
     for k, v in table.items():
-        if k not in known:
-            raise TrainError(f"{where}: unknown key {k!r}; known: {', '.join(sorted(known))}")
-        if isinstance(v, list):
-            v = tuple(v)
-        out[k] = v
+        if k not in defaults:
+            raise TrainError(f"{where}: unknown key {k!r}; known: {', '.join(sorted(defaults))}")
+        value = _of_type(v, defaults[k])
+        check, allowed = RULES.get(k, (lambda _: True, f"a {type(defaults[k]).__name__}"))
+        if value is None or not check(value):
+            raise TrainError(f"{where}: {k} = {v!r}: expected {allowed}")
+        out[k] = value
     return out
 
 
 def load_config(path: str | Path | None, network: str | None = None, overrides: dict[str, Any] | None = None) -> TrainConfig:
     """Defaults for the network, then the TOML file's ``[train]``, ``[optim.PART]`` and ``[augment]``, then the
-    command line's ``overrides`` (values that are None are ignored)."""
+    command line's ``overrides`` (values that are None are ignored). Every value is checked for type and range."""
     raw: dict[str, Any] = {}
+    here = "training config"
     if path:
-        p = Path(path)
-        if not p.is_file():
-            raise TrainError(f"training config {p} not found")
+        here = f"training config {path}"
         try:
-            raw = tomllib.loads(p.read_text(encoding="utf-8"))
+            raw = tomllib.loads(read_text(path))
+        except UserError as e:
+            raise TrainError(f"training config {e}") from None
         except tomllib.TOMLDecodeError as e:
-            raise TrainError(f"training config {p}: {e}") from None
+            raise TrainError(f"{here}: {e}") from None
         unknown = set(raw) - {"train", "optim", "augment"}
         if unknown:
-            raise TrainError(f"training config {p}: unknown table(s) {sorted(unknown)}; use [train], [optim.PART], [augment]")
-    train = dict(raw.get("train", {}))
-    over = {k: v for k, v in (overrides or {}).items() if v is not None}
+            raise TrainError(f"{here}: unknown table(s) {sorted(unknown)}; use [train], [optim.PART], [augment]")
+    train = _typed(TrainConfig, raw.get("train", {}), f"{here} [train]")
+    over = _typed(TrainConfig, {k: v for k, v in (overrides or {}).items() if v is not None}, "overrides")
     name = over.get("network") or network or train.get("network") or "xae"
-    base = default_config(str(name))
-    train.update(over)
-    train["network"] = name
-    kw = _typed(TrainConfig, {k: v for k, v in train.items() if k not in ("optim", "augment")}, "[train]")
-    cfg = replace(base, **kw)
+    cfg = replace(default_config(str(name)), **{**train, **over, "network": name})
     optim = dict(cfg.optim)
-    for part, table in raw.get("optim", {}).items():
+    tables = raw.get("optim", {})
+    if not isinstance(tables, dict):
+        raise TrainError(f"{here}: optim must be tables [optim.PART], got {tables!r}")
+    for part, table in tables.items():
         if part not in PARTS:
-            raise TrainError(f"[optim.{part}]: unknown part; one of {', '.join(PARTS)}")
-        optim[part] = replace(optim[part], **_typed(OptimConfig, table, f"[optim.{part}]"))
-    for part, o in optim.items():
-        if o.optimizer not in OPTIMIZERS:
-            raise TrainError(f"[optim.{part}] optimizer {o.optimizer!r}: one of {', '.join(OPTIMIZERS)}")
-        if not (o.lr > 0 and 0 < o.gamma <= 1):
-            raise TrainError(f"[optim.{part}]: need lr > 0 and 0 < gamma <= 1, got lr={o.lr}, gamma={o.gamma}")
-    aug = replace(cfg.augment, **_typed(AugmentConfig, raw.get("augment", {}), "[augment]"))
-    cfg = replace(cfg, optim=optim, augment=aug)
-    if cfg.epochs < 1 or cfg.batch_size < 1:
-        raise TrainError(f"epochs and batch_size must be >= 1, got {cfg.epochs} and {cfg.batch_size}")
-    return cfg
+            raise TrainError(f"{here} [optim.{part}]: unknown part; one of {', '.join(PARTS)}")
+        optim[part] = replace(optim[part], **_typed(OptimConfig, table, f"{here} [optim.{part}]"))
+    aug = replace(cfg.augment, **_typed(AugmentConfig, raw.get("augment", {}), f"{here} [augment]"))
+    return replace(cfg, optim=optim, augment=aug)
 
 
 def pick_device(name: str) -> torch.device:
@@ -324,6 +357,10 @@ def training_record(ds: Dataset, cfg: TrainConfig, hist: History, data: str | No
 
 
 def save_trained(model: AddresseeNet, path: str | Path, record: dict[str, Any]) -> Path:
+    """Write the checkpoint; refused (nothing written) when a weight is NaN or infinite: training diverged."""
+    if not all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point()):
+        raise TrainError(f"training diverged: the weights are NaN or infinite (non-finite inputs, or a learning rate "
+                         f"too high); {path} not written")
     return save_checkpoint(model.cpu(), path, training=record)
 
 

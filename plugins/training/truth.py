@@ -9,7 +9,10 @@ which person in view speaks, as in the demo scene's ``scene.csv``). Operator lab
 from __future__ import annotations
 
 import csv
-import json
+import io
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +20,7 @@ from typing import Any
 from robot_runtime.events import read_events
 from robot_runtime.topics import OPERATOR_LABEL, UTTERANCE_ENDED, UTTERANCE_STARTED
 
-from .dataset import DatasetError, label_index
+from .dataset import DatasetError, label_index, read_text
 
 SPEAKERS = ("left", "centre", "center", "right")
 
@@ -33,36 +36,30 @@ class TrueUtterance:
 
 def read_truth_csv(path: str | Path) -> list[TrueUtterance]:
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise DatasetError(f"ground truth {path} not found")
     out = []
-    with open(path, encoding="utf-8", newline="") as f:
-        reader = csv.DictReader(f)
-        need = {"utterance_start", "utterance_end", "addressee"}
-        if reader.fieldnames is None or not need <= set(reader.fieldnames):
-            raise DatasetError(f"{path}: needs a header with utterance_start,utterance_end,addressee "
-                               f"(got {','.join(reader.fieldnames or [])})")
-        for i, row in enumerate(reader, start=1):
-            where = f"{path} row {i}: "
-            try:
-                start, end = float(row["utterance_start"]), float(row["utterance_end"])
-            except (TypeError, ValueError):
-                raise DatasetError(f"{where}utterance_start/utterance_end must be numbers") from None
-            if end <= start:
-                raise DatasetError(f"{where}utterance_end {end} is not after utterance_start {start}")
-            speaker = (row.get("speaker") or "").strip().lower() or None
-            if speaker is not None and speaker not in SPEAKERS:
-                raise DatasetError(f"{where}speaker {speaker!r} is not one of left, centre, right")
-            out.append(TrueUtterance(i, start, end, label_index(row["addressee"] or "", where),
-                                     "centre" if speaker == "center" else speaker))
+    reader = csv.DictReader(io.StringIO(read_text(path), newline=""))
+    need = {"utterance_start", "utterance_end", "addressee"}
+    if reader.fieldnames is None or not need <= set(reader.fieldnames):
+        raise DatasetError(f"{path}: needs a header with utterance_start,utterance_end,addressee "
+                           f"(got {','.join(reader.fieldnames or [])})")
+    for i, row in enumerate(reader, start=1):
+        where = f"{path} row {i}: "
+        try:
+            start, end = float(row["utterance_start"]), float(row["utterance_end"])
+        except (TypeError, ValueError):
+            raise DatasetError(f"{where}utterance_start/utterance_end must be numbers") from None
+        if not (math.isfinite(start) and math.isfinite(end)):
+            raise DatasetError(f"{where}utterance_start/utterance_end must be finite numbers, got {start}, {end}")
+        if end <= start:
+            raise DatasetError(f"{where}utterance_end {end} is not after utterance_start {start}")
+        speaker = (row.get("speaker") or "").strip().lower() or None
+        if speaker is not None and speaker not in SPEAKERS:
+            raise DatasetError(f"{where}speaker {speaker!r} is not one of left, centre, right")
+        out.append(TrueUtterance(i, start, end, label_index(row["addressee"] or "", where),
+                                 "centre" if speaker == "center" else speaker))
     return out
-
-
-def session_origin(folder: Path) -> float:
-    p = folder / "session.json"
-    if not p.is_file():
-        raise DatasetError(f"{folder}: not a recording (no session.json); make one with `robot-runtime run --record DIR`")
-    return float(json.loads(p.read_text(encoding="utf-8")).get("origin", 0.0))
 
 
 def session_events(folder: Path) -> list[dict[str, Any]]:
@@ -70,6 +67,16 @@ def session_events(folder: Path) -> list[dict[str, Any]]:
     if not p.is_file():
         raise DatasetError(f"{folder}: no messages.jsonl in the recording")
     return read_events(p)
+
+
+@contextmanager
+def message_fields(path: Path) -> Iterator[None]:
+    """Around code that reads the payloads of a session's messages: a missing field is a DatasetError naming the
+    file, not a KeyError."""
+    try:
+        yield
+    except KeyError as e:
+        raise DatasetError(f"{path}: a message lacks the field {e}") from None
 
 
 def recorded_utterances(events: list[dict[str, Any]], origin: float) -> dict[int, tuple[float, float]]:

@@ -198,17 +198,22 @@ def _read_index(path: Path, cols: tuple[str, str]) -> list[tuple[int, float]]:
     return out
 
 
-def _check_session(folder: Path) -> None:
+def session_origin(folder: Path) -> float:
+    """The clock time a recording's times are relative to, from its ``session.json``, checked (damaged, another
+    format, or none: a one-line error naming it)."""
     path = folder / SESSION
     if not path.exists():
         raise ModuleError(f"{folder}: not a recording (no {SESSION}); make one with `run --record DIR`")
     try:
         session = json.loads(path.read_text(encoding="utf-8"))
         fmt, origin = session["format"], float(session["origin"])
+        if not math.isfinite(origin):
+            raise ValueError
     except (UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError, ValueError):
-        raise ModuleError(f"{path}: damaged (expected a JSON object with format and origin)") from None
-    if fmt != FORMAT or not math.isfinite(origin):
+        raise ModuleError(f"{path}: damaged (expected a JSON object with a format and a finite origin)") from None
+    if fmt != FORMAT:
         raise ModuleError(f"{path}: recording format {fmt!r} is not one this version reads ({FORMAT})")
+    return origin
 
 
 @dataclass(frozen=True)
@@ -228,7 +233,7 @@ class ReplayBackend(Backend):
             raise ModuleError("[source.replay] needs a recording folder: run --source replay DIR")
         if not folder.is_dir():
             raise ModuleError(f"{folder}: {'not a folder' if folder.exists() else 'no such recording folder'}")
-        _check_session(folder)
+        session_origin(folder)
         camera = microphone = None
         try:
             if (folder / VIDEO).exists() and (folder / FRAMES).exists():
