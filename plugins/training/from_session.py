@@ -16,8 +16,6 @@ the image centre (the addressee module's own fallback).
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,10 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from robot_runtime.hardware.recording import session_origin
+from robot_runtime.hardware.recording import read_index, session_origin
 from robot_runtime.topics import PERCEPTION, SPEAKER, Box, Perception, Person
 
-from .dataset import RATE_HZ, DatasetError, Frames, Sequences, read_text
+from .dataset import RATE_HZ, DatasetError, Frames, Sequences
 from .truth import (
     TrueUtterance, match_recorded, message_fields, operator_truth, read_truth_csv, recorded_utterances,
     session_events,
@@ -43,17 +41,12 @@ class RecordedSpeaker:
     boxes: dict[float, tuple[float, float, float, float]]
 
 
-def _frame_times(folder: Path) -> list[float]:
+def _frames(folder: Path) -> list[tuple[int, float]]:
+    """``(index, time)`` of each recorded frame, read as replay reads them."""
     p = folder / "frames.csv"
     if not (folder / "video.mp4").is_file() or not p.is_file():
         raise DatasetError(f"{folder}: the recording has no video (video.mp4 and frames.csv)")
-    out = []
-    for row in csv.DictReader(io.StringIO(read_text(p), newline="")):
-        try:
-            out.append(float(row["time"]))
-        except (KeyError, TypeError, ValueError):
-            break
-    return out
+    return read_index(p, ("index", "time"))
 
 
 def perceive_video(folder: Path, perception: dict[str, Any] | None = None) -> Iterator[Perception]:
@@ -63,7 +56,7 @@ def perceive_video(folder: Path, perception: dict[str, Any] | None = None) -> It
     from robot_runtime_plugins.vision.pipeline import to_message
 
     cfg = PerceptionConfig(**(perception or {}))
-    times = _frame_times(folder)
+    times = [t for _, t in _frames(folder)]
     perceiver = build_perceiver(cfg)
     period, due = 1.0 / cfg.rate_hz, float("-inf")
     try:
@@ -86,13 +79,7 @@ def recorded_perception(folder: Path, events: list[dict[str, Any]], origin: floa
     records = {int(e["payload"]["frame_index"]): e["payload"] for e in events if e["topic"] == PERCEPTION.name}
     if not records:
         return []
-    _frame_times(folder)  # the video must be there
-    index = []
-    for row in csv.DictReader(io.StringIO(read_text(folder / "frames.csv"), newline="")):
-        try:
-            index.append(int(row["index"]))
-        except (KeyError, TypeError, ValueError):
-            break
+    index = [i for i, _ in _frames(folder)]
     out = []
     for (_, image), frame_index in zip(VideoReader(folder / "video.mp4", strict=False), index):
         rec = records.get(frame_index)

@@ -175,7 +175,7 @@ class Recorder:
         return self._video.error
 
 
-def _read_index(path: Path, cols: tuple[str, str]) -> list[tuple[int, float]]:
+def read_index(path: Path, cols: tuple[str, str]) -> list[tuple[int, float]]:
     """Rows of a recording's index CSV. Only a last line cut short by a crash is skipped: a bad row before it would
     silently drop everything after it, so it is an error naming the line."""
     try:
@@ -237,11 +237,11 @@ class ReplayBackend(Backend):
         camera = microphone = None
         try:
             if (folder / VIDEO).exists() and (folder / FRAMES).exists():
-                frames = _read_index(folder / FRAMES, ("index", "time"))
+                frames = read_index(folder / FRAMES, ("index", "time"))
                 if frames:
                     camera = FileCamera(VideoReader(folder / VIDEO, strict=False), clock, times=[t for _, t in frames])
             if (folder / AUDIO_FILE).exists() and (folder / AUDIO_INDEX).exists():
-                segments = _read_index(folder / AUDIO_INDEX, ("sample", "time"))
+                segments = read_index(folder / AUDIO_INDEX, ("sample", "time"))
                 audio = read_audio(folder / AUDIO_FILE)
                 segments = [(s, t) for s, t in segments if s < len(audio.samples)]
                 if segments:
