@@ -17,8 +17,6 @@ import io
 import math
 from pathlib import Path
 
-import numpy as np
-
 from robot_runtime.topics import CLASSES
 
 from .dataset import CROP, POSE_DIM, DatasetError, Frames, Sequences, check_finite, load_npy, read_text
