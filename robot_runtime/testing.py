@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import inspect
+import logging
 from collections.abc import AsyncIterator, Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
@@ -157,8 +158,14 @@ def recorder() -> Callable[[Bus], Recorder]:
 
 @pytest.fixture
 def logs() -> Iterator[list[dict[str, Any]]]:
-    with structlog.testing.capture_logs() as records:
-        yield records
+    # Every level: a test (or code under test) may have configured a level filter that would drop info records.
+    saved = structlog.get_config()
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.DEBUG))
+    try:
+        with structlog.testing.capture_logs() as records:
+            yield records
+    finally:
+        structlog.configure(**saved)
 
 
 @pytest.hookimpl(tryfirst=True)

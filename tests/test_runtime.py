@@ -251,3 +251,23 @@ async def test_run_with_a_duration_stops_on_clock_time_and_says_why(make_runtime
         assert 24 <= len(h.recorder.of(TICKS)) <= 26  # 12.5 Hz for 2 s of clock time
         assert h.runtime.stop_reason == "2 s of clock time passed"
     assert [r["reason"] for r in logs if r["event"] == "stop_requested"] == ["2 s of clock time passed"]
+
+
+@pytest.fixture
+def warning_level_logging():
+    """What an earlier in-process CLI call leaves behind: logging configured at warning level."""
+    import structlog
+
+    from robot_runtime import log as logsetup
+
+    saved = structlog.get_config()
+    logsetup.configure("warning")
+    yield
+    structlog.configure(**saved)
+
+
+def test_the_logs_fixture_sees_info_records_whatever_level_was_configured_before(warning_level_logging, logs):
+    import structlog
+
+    structlog.get_logger("test").info("an_info_record", n=1)
+    assert [(r["event"], r["log_level"]) for r in logs] == [("an_info_record", "info")]
